@@ -1,0 +1,3 @@
+from throwcli.cli import main
+
+main()

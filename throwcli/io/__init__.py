@@ -1,0 +1,1 @@
+"""Reading, validating and writing throwcli's files. Computation lives elsewhere."""
