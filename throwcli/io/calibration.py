@@ -70,9 +70,10 @@ def _load_filestorage(path: Path) -> StereoCalibration:
         raise InputError(path, "calibration file is empty")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "parse error"
-        raise InputError(path, f"not a readable OpenCV FileStorage file ({msg})") from None
+    except (cv2.error, SystemError) as exc:  # cv2 5.x wraps parse errors in SystemError
+        cause = exc.__cause__ or exc
+        msg = str(cause).strip().splitlines()[-1] if str(cause).strip() else "parse error"
+        raise InputError(path, f"not a readable OpenCV FileStorage file ({msg[:120]})") from None
     if not fs.isOpened():
         raise InputError(path, "not a readable OpenCV FileStorage file")
     try:

@@ -1,0 +1,137 @@
+"""Localisation against OpenCV and analytic cases; ``throwcli triangulate`` for both formats."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from throwcli.camera import Camera, StereoCalibration
+from throwcli.cli import app
+from throwcli.io.calibration import save_bouguet_mat, save_calibration
+from throwcli.stages import opencv_ref
+from throwcli.stages.stereo import sphere_outline_centre, triangulate
+
+CRIT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+
+
+def _random_points(rig, n, seed, noise=0.5):
+    rng = np.random.default_rng(seed)
+    Xw = rng.uniform([0.2, -0.5, 0.4], [2.0, 0.5, 1.6], (n, 3))
+    Xl = rig.world_to_left(Xw)
+    uvl = rig.left.project(Xl) + rng.normal(0, noise, (n, 2))
+    uvr = rig.right.project(rig.left_to_right(Xl)) + rng.normal(0, noise, (n, 2))
+    return Xw, Xl, uvl, uvr
+
+
+def _with_dist(rig, D1, D2):
+    return StereoCalibration(rig.image_size, Camera(rig.left.K, D1), Camera(rig.right.K, D2), rig.R, rig.T, rig.T_world_left)
+
+
+@pytest.mark.parametrize("n_dist", [4, 5, 8, 12, 14])
+def test_triangulation_equals_opencv(rig, n_dist):
+    rng = np.random.default_rng(n_dist)
+    base = np.array([-0.12, 0.05, 0.0008, -0.0005, 0.004, 0.01, 0.002, 0.001, 0.0005, -0.0003, 0.0004, 0.0002, 0.004, -0.003])
+    D1 = base[:n_dist] * (1 + 0.1 * rng.standard_normal(n_dist))
+    D2 = base[:n_dist] * (1 + 0.1 * rng.standard_normal(n_dist))
+    calib = _with_dist(rig, D1, D2)
+    _, _, uvl, uvr = _random_points(calib, 200, n_dist)
+    ours = triangulate(calib, uvl, uvr)
+    nl = cv2.undistortPoints(uvl.reshape(-1, 1, 2), calib.left.K, D1, None, None, None, CRIT).reshape(-1, 2)
+    nr = cv2.undistortPoints(uvr.reshape(-1, 1, 2), calib.right.K, D2, None, None, None, CRIT).reshape(-1, 2)
+    Xh = cv2.triangulatePoints(calib.P_left, calib.P_right, nl.T.copy(), nr.T.copy())
+    ref = (Xh[:3] / Xh[3]).T
+    rel = np.abs(ours.X_left - ref) / np.linalg.norm(ref, axis=1, keepdims=True)
+    assert rel.max() < 1e-6
+    # and the packaged OpenCV reference agrees too
+    np.testing.assert_allclose(opencv_ref.triangulate(calib, uvl, uvr).X_left, ref, rtol=1e-9)
+
+
+def test_exact_points_recovered_in_world(rig):
+    Xw, Xl, uvl, uvr = _random_points(rig, 50, 1, noise=0.0)
+    tri = triangulate(rig, uvl, uvr)
+    np.testing.assert_allclose(tri.X_left, Xl, atol=1e-9)
+    np.testing.assert_allclose(tri.X_world, Xw, atol=1e-9)
+    assert tri.residual.max() < 1e-6
+
+
+def test_midpoint_close_to_dlt(rig):
+    _, _, uvl, uvr = _random_points(rig, 100, 2, noise=0.3)
+    a = triangulate(rig, uvl, uvr, method="dlt").X_left
+    b = triangulate(rig, uvl, uvr, method="midpoint").X_left
+    assert np.abs(a - b).max() < 2e-4  # metres: both estimators on nearly-meeting rays
+
+
+def test_residual_grows_with_noise(rig):
+    _, _, uvl, uvr = _random_points(rig, 300, 3, noise=1.0)
+    res = triangulate(rig, uvl, uvr).residual
+    assert 0.2 < np.median(res) < 1.0
+
+
+@pytest.mark.parametrize("theta", [0.1, 0.3, 0.5])
+@pytest.mark.parametrize("dist", [0.8, 1.3, 2.5])
+def test_sphere_outline_centre_matches_ellipse_centre(theta, dist):
+    """Pinhole: a sphere's silhouette is an ellipse centred at f sin(t)cos(t)/(cos^2 t - sin^2 a)."""
+    K = np.array([[1400.0, 0, 1024.0], [0, 1400.0, 400.0], [0, 0, 1]])
+    cam = Camera(K, np.zeros(5))
+    R = 0.0335
+    X = np.array([np.sin(theta) * dist, 0.0, np.cos(theta) * dist])
+    a = np.arcsin(R / dist)
+    ellipse_u = 1024.0 + 1400.0 * np.sin(theta) * np.cos(theta) / (np.cos(theta) ** 2 - np.sin(a) ** 2)
+    c = sphere_outline_centre(cam, X, R)
+    assert abs(c[0] - ellipse_u) < 1e-3
+    assert abs(c[1] - 400.0) < 1e-6  # symmetric about the row through the principal point
+    assert c[0] - cam.project(X)[0, 0] > 0  # the bias points away from the principal point
+
+
+def test_sphere_bias_correction_recovers_centre(rig):
+    """Pixels at the outline centres (what a perfect detector sees) triangulate to the true
+    centre only with the correction."""
+    Xw, Xl, _, _ = _random_points(rig, 20, 4, noise=0.0)
+    R = 0.0335
+    uvl = np.array([sphere_outline_centre(rig.left, X, R) for X in Xl])
+    uvr = np.array([sphere_outline_centre(rig.right, X, R) for X in rig.left_to_right(Xl)])
+    raw = triangulate(rig, uvl, uvr)
+    fixed = triangulate(rig, uvl, uvr, ball_radius=R)
+    err_raw = np.linalg.norm(raw.X_left - Xl, axis=1)
+    err_fixed = np.linalg.norm(fixed.X_left - Xl, axis=1)
+    assert err_fixed.max() < 2e-5
+    assert err_raw.max() > 5 * err_fixed.max()
+
+
+@pytest.mark.parametrize("fmt", ["yaml", "json", "mat"])
+def test_triangulate_command(tmp_path, rig, fmt):
+    if fmt == "mat":
+        calib = _with_dist(rig, rig.left.D, rig.right.D)
+        path = tmp_path / "Calib_Results_stereo.mat"
+        save_bouguet_mat(path, calib)
+    else:
+        path = tmp_path / f"calibration.{fmt}"
+        save_calibration(path, rig)
+    Xw, Xl, uvl, uvr = _random_points(rig, 10, 5, noise=0.0)
+    px = tmp_path / "pixels.csv"
+    pd.DataFrame({"left_u": uvl[:, 0], "left_v": uvl[:, 1], "right_u": uvr[:, 0], "right_v": uvr[:, 1]}).to_csv(px, index=False)
+    out = tmp_path / "points.csv"
+    r = CliRunner().invoke(app, ["triangulate", str(path), str(px), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    df = pd.read_csv(out)
+    np.testing.assert_allclose(df[["x", "y", "z"]].to_numpy(), Xl, atol=1e-6)
+    if fmt == "mat":
+        assert "xw" not in df.columns  # Bouguet files carry no world transform
+        W = ",".join(f"{v:.17g}" for v in rig.T_world_left.ravel())
+        r = CliRunner().invoke(app, ["triangulate", str(path), str(px), "--out", str(out), "--world-from-left", W])
+        assert r.exit_code == 0, r.output
+        df = pd.read_csv(out)
+    np.testing.assert_allclose(df[["xw", "yw", "zw"]].to_numpy(), Xw, atol=1e-6)
+
+
+def test_triangulate_command_bad_rows(tmp_path, rig):
+    path = tmp_path / "calibration.yaml"
+    save_calibration(path, rig)
+    px = tmp_path / "pixels.csv"
+    px.write_text("left_u,left_v,right_u,right_v\n1000,400,900,400\n1000,,900,400\n")
+    r = CliRunner().invoke(app, ["triangulate", str(path), str(px)])
+    assert r.exit_code == 3
+    assert f"{px}: line 3: empty cell in column 'left_v'" in r.stderr

@@ -1,0 +1,352 @@
+"""The detection pipeline (thesis 3.3-3.8): for each frame of a flight, background
+subtraction, Canny, RANSAC or Hough for both images, then triangulation and the world
+transform. Returns plain dataclasses; the CLI prints and writes them.
+
+Per-flight state (workspaces, packed calibration, the radius-window tracker) is built once by
+:class:`FrameDetector`; the per-frame path allocates nothing large.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+from throwcli import config
+from throwcli.backends import resolve_backend
+from throwcli.config import DetectParams
+from throwcli.errors import InputError, UsageError
+from throwcli.io.flight import Flight, load_flight
+from throwcli.stages.stereo import METHODS, StereoRig
+from throwcli.types import CircleFit
+
+TRACK_COLUMNS = ["frame", "t", "status", "left_u", "left_v", "left_r", "right_u", "right_v", "right_r", "x", "y", "z"]
+#: Statuses that mean the input data was bad (the command exits 3 after writing every row).
+INPUT_STATUSES = {
+    "no_left", "no_right", "no_offsets", "bad_offsets", "duplicate_offsets", "duplicate_frame",
+    "unreadable", "outside_background",
+}
+STAGES = ("prepare", "background", "canny", "circles", "triangulate")
+
+
+@dataclass
+class FrameResult:
+    """One frame's outcome. Pixel values are full-frame; positions world (or left-camera) metres."""
+
+    frame: int
+    t: float
+    status: str
+    message: str | None = None
+    left: CircleFit | None = None
+    right: CircleFit | None = None
+    uv_left: tuple[float, float] | None = None
+    uv_right: tuple[float, float] | None = None
+    X_left: np.ndarray | None = None
+    X_world: np.ndarray | None = None
+    residual: float = float("nan")
+    thresholds: tuple[tuple[float, float], tuple[float, float]] | None = None
+    windows: tuple[tuple[float, float], tuple[float, float]] | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@dataclass
+class DetectSummary:
+    frames: int
+    ok: int
+    failed: dict[str, int]
+    median_residual_px: float
+    error_median_mm: float | None = None
+    error_p95_mm: float | None = None
+    tracking_error_mm: float | None = None
+    input_problems: list[str] = field(default_factory=list)
+
+
+@dataclass
+class DetectResult:
+    flight: str
+    backend: str
+    params: DetectParams
+    frames: list[FrameResult]
+    tracks: pd.DataFrame
+    summary: DetectSummary
+    world: bool
+    #: a few frames kept for plots: frame -> (left, right, edges_left, edges_right)
+    samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+# --- parameter resolution ------------------------------------------------------------------
+
+
+def resolve_params(flight: Flight, params: DetectParams) -> DetectParams:
+    """Fill what the options left open from flight.toml, and check the result."""
+    s = flight.settings
+    p = DetectParams(**{k: getattr(params, k) for k in params.__dataclass_fields__})
+    if p.threshold_mode == "default":
+        if p.light_profile or s.light_profile:
+            p.threshold_mode = "profile"
+        elif s.low is not None or s.high is not None:
+            p.threshold_mode = "fixed"
+        else:
+            p.threshold_mode = "auto"
+    if p.threshold_mode == "fixed":
+        if s.low is not None and params.low == config.CANNY_LOW:
+            p.low = s.low
+        if s.high is not None and params.high == config.CANNY_HIGH:
+            p.high = s.high
+    if p.threshold_mode == "profile" and not p.light_profile:
+        p.light_profile = list(s.light_profile)
+        if not p.light_profile:
+            raise UsageError("--thresholds profile needs a light profile (--light-profile or flight.toml [detection].light_profile)")
+    if p.radius_range is None and not p.radius_profile:
+        if s.radius_profile:
+            p.radius_profile = list(s.radius_profile)
+        elif s.radius_range is not None:
+            p.radius_range = s.radius_range
+    if p.low > p.high:
+        raise UsageError(f"--low {p.low:g} is above --high {p.high:g}")
+    return p
+
+
+def _profile_lookup(profile, frame: int):
+    for first, last, a, b in profile:
+        if first <= frame <= last:
+            return a, b
+    return None
+
+
+# --- per-flight detector -------------------------------------------------------------------
+
+
+class FrameDetector:
+    """Detect the ball in stereo frames of one flight, reusing buffers between frames.
+
+    Parameters
+    ----------
+    flight : Flight
+    params : DetectParams (resolved)
+    backend : "cpu" | "opencv" | "cuda"
+    """
+
+    def __init__(self, flight: Flight, params: DetectParams, backend: str):
+        self.flight = flight
+        self.params = params
+        self.backend = backend
+        self.rig = StereoRig(flight.calibration)
+        self.method = METHODS.index("dlt")
+        self.ball_radius = flight.settings.ball_radius_m
+        self.backgrounds = flight.backgrounds() if params.background else None
+        self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
+        self._impl = None  # built lazily at the first frame size
+        self.current_frame = 0
+
+    # radius window (thesis 3.6: a window around the expected radius) ------------------
+    def radius_windows(self, frame: int) -> tuple[tuple[float, float], tuple[float, float]]:
+        p = self.params
+        if p.radius_range is not None:
+            return (p.radius_range, p.radius_range)
+        if p.radius_profile:
+            w = _profile_lookup(p.radius_profile, frame)
+            if w is not None:
+                return (w, w)
+        X = self._predict_left(frame)
+        if X is None:
+            return (config.RADIUS_INITIAL, config.RADIUS_INITIAL)
+        Xr = self.flight.calibration.left_to_right(X)[0]
+        out = []
+        for Xc, cam in ((X, self.flight.calibration.left), (Xr, self.flight.calibration.right)):
+            if Xc[2] <= self.ball_radius:
+                out.append(config.RADIUS_INITIAL)
+                continue
+            r = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
+            half = config.RADIUS_WINDOW_FRACTION * r + config.RADIUS_WINDOW_PAD_PX
+            out.append((max(2.0, r - half), r + half))
+        return (out[0], out[1])
+
+    def _predict_left(self, frame: int) -> np.ndarray | None:
+        """Where the ball should be: quadratic (or linear) extrapolation of recent positions."""
+        h = [(f, X) for f, X in self.history[-4:] if frame - f <= 6]
+        if not h:
+            return None
+        if len(h) == 1:
+            return h[0][1]
+        f = np.array([a for a, _ in h], dtype=np.float64)
+        X = np.array([b for _, b in h])
+        deg = 2 if len(h) >= 3 else 1
+        coef = np.polyfit(f - f[-1], X, deg)
+        return np.array([np.polyval(coef[:, i], frame - f[-1]) for i in range(3)])
+
+    def thresholds(self, frame: int) -> tuple[float, float] | None:
+        """Fixed or light-profile thresholds; None means automatic per image."""
+        p = self.params
+        if p.threshold_mode == "fixed":
+            return (p.low, p.high)
+        if p.threshold_mode == "profile":
+            th = _profile_lookup(p.light_profile, frame)
+            return th  # frames outside the profile fall back to automatic thresholds
+        return None
+
+    def detect(self, frame: int, left: np.ndarray, right: np.ndarray, timings: dict[str, float] | None = None) -> FrameResult:
+        """Detect and localise the ball in one stereo frame (images already loaded)."""
+        from throwcli.detect_impl import build_impl
+
+        e = self.flight.entries[frame]
+        t = frame / self.flight.fps
+        self.current_frame = frame
+        if self._impl is None or self._impl.shape != left.shape:
+            self._impl = build_impl(self, left.shape)
+        windows = self.radius_windows(frame)
+        th = self.thresholds(frame)
+        res = FrameResult(frame=frame, t=t, status="ok", windows=windows)
+        t0 = time.perf_counter_ns()
+        fits, used_th = self._impl.circles(left, right, e.left_offset, e.right_offset, th, windows, timings)
+        res.left, res.right = fits
+        res.thresholds = used_th
+        bad = [(side, f) for side, f in (("left", fits[0]), ("right", fits[1])) if not f.ok]
+        if bad:
+            side, f = bad[0]
+            res.status = f"{side}_{f.status}"
+            self._record_timing(timings, "total", t0)
+            return res
+        ul = fits[0].x + e.left_offset[0]
+        vl = fits[0].y + e.left_offset[1]
+        ur = fits[1].x + e.right_offset[0]
+        vr = fits[1].y + e.right_offset[1]
+        res.uv_left = (ul, vl)
+        res.uv_right = (ur, vr)
+        t1 = time.perf_counter_ns()
+        out = self._impl.triangulate(ul, vl, ur, vr)
+        if timings is not None:
+            timings["triangulate"] = (time.perf_counter_ns() - t1) / 1e6
+        X = out[0:3]
+        if not np.all(np.isfinite(X)) or X[2] <= 0:
+            res.status = "triangulation_failed"
+            self._record_timing(timings, "total", t0)
+            return res
+        res.X_left = X.copy()
+        res.X_world = out[3:6].copy() if self.rig.has_world else X.copy()
+        res.residual = float(out[6])
+        self.history.append((frame, res.X_left))
+        self._record_timing(timings, "total", t0)
+        return res
+
+    @staticmethod
+    def _record_timing(timings, key, t0):
+        if timings is not None:
+            timings[key] = (time.perf_counter_ns() - t0) / 1e6
+
+
+# --- the flight ------------------------------------------------------------------------------
+
+
+def detect_flight(
+    flight: Flight | str | Path,
+    params: DetectParams | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    keep_samples: int = 4,
+) -> DetectResult:
+    """Detect and localise the ball in every frame of a flight.
+
+    Parameters
+    ----------
+    flight : Flight or path
+    params : DetectParams, optional
+    progress : callable(done, total), optional
+    keep_samples : int
+        How many frames (spread over the flight) to keep images and edge maps of, for plots.
+
+    Returns
+    -------
+    DetectResult
+        ``tracks`` has one row per frame in the contract's columns; bad frames carry their
+        status and empty cells.
+    """
+    if not isinstance(flight, Flight):
+        flight = load_flight(flight)
+    params = resolve_params(flight, params or DetectParams(threshold_mode="default"))
+    backend = resolve_backend(params.backend)
+    det = FrameDetector(flight, params, backend)
+    frames = flight.frames
+    keep = set(frames[i] for i in np.linspace(0, len(frames) - 1, min(keep_samples, len(frames))).astype(int)) if frames else set()
+    results: list[FrameResult] = []
+    samples = {}
+    for i, fr in enumerate(frames):
+        e = flight.entries[fr]
+        t = fr / flight.fps
+        if e.status is not None:
+            results.append(FrameResult(frame=fr, t=t, status=e.status, message=e.message))
+        else:
+            try:
+                left, right = flight.load_pair(fr)
+            except InputError as exc:
+                status = "outside_background" if "outside" in exc.problem else "unreadable"
+                results.append(FrameResult(frame=fr, t=t, status=status, message=str(exc)))
+            else:
+                r = det.detect(fr, left, right)
+                results.append(r)
+                if fr in keep:
+                    samples[fr] = (left.copy(), right.copy(), *det._impl.last_edges())
+        if progress is not None:
+            progress(i + 1, len(frames))
+    tracks = tracks_frame(results)
+    summary = summarise(flight, results, tracks)
+    return DetectResult(
+        flight=flight.name, backend=backend, params=params, frames=results, tracks=tracks,
+        summary=summary, world=flight.calibration.T_world_left is not None, samples=samples,
+    )
+
+
+def tracks_frame(results: list[FrameResult]) -> pd.DataFrame:
+    """The contract's tracks.csv table: one row per frame, empty cells where unknown."""
+    nan = np.nan
+    rows = []
+    for r in results:
+        lu = r.uv_left if r.uv_left is not None else (nan, nan)
+        ru = r.uv_right if r.uv_right is not None else (nan, nan)
+        X = r.X_world if r.X_world is not None else (nan, nan, nan)
+        rows.append((
+            r.frame, r.t, r.status, lu[0], lu[1], r.left.r if r.left is not None and r.uv_left else nan,
+            ru[0], ru[1], r.right.r if r.right is not None and r.uv_right else nan, X[0], X[1], X[2],
+        ))
+    return pd.DataFrame(rows, columns=TRACK_COLUMNS)
+
+
+def summarise(flight: Flight, results: list[FrameResult], tracks: pd.DataFrame) -> DetectSummary:
+    ok = [r for r in results if r.ok]
+    failed: dict[str, int] = {}
+    for r in results:
+        if not r.ok:
+            failed[r.status] = failed.get(r.status, 0) + 1
+    s = DetectSummary(
+        frames=len(results), ok=len(ok), failed=failed,
+        median_residual_px=float(np.median([r.residual for r in ok])) if ok else float("nan"),
+        input_problems=[r.message or r.status for r in results if r.status in INPUT_STATUSES],
+    )
+    if flight.truth is not None and ok:
+        err = truth_errors(tracks, flight.truth)
+        if err.size:
+            s.error_median_mm = float(np.median(err) * 1000)
+            s.error_p95_mm = float(np.percentile(err, 95) * 1000)
+    if len(ok) >= 5:
+        try:
+            from throwcli.stages.smoothing import tracking_error
+        except ImportError:  # the smoothing stage is optional for detection
+            tracking_error = None
+        if tracking_error is not None:
+            good = tracks[tracks.status == "ok"]
+            s.tracking_error_mm = float(tracking_error(good.t.to_numpy(), good[["x", "y", "z"]].to_numpy()) * 1000)
+    return s
+
+
+def truth_errors(tracks: pd.DataFrame, truth: pd.DataFrame) -> np.ndarray:
+    """Euclidean 3D errors (metres) of ok frames against truth.csv, matched by frame."""
+    m = tracks[tracks.status == "ok"].merge(truth[["frame", "x", "y", "z"]], on="frame", suffixes=("", "_true"))
+    d = m[["x", "y", "z"]].to_numpy() - m[["x_true", "y_true", "z_true"]].to_numpy()
+    return np.linalg.norm(d, axis=1)

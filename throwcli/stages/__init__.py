@@ -1,0 +1,1 @@
+"""Computation stages: each a validating public wrapper around private Numba kernels."""

@@ -1,0 +1,298 @@
+"""Localisation (thesis 3.8): undistortion, triangulation, the world transform, the
+reprojection residual, and the sphere-image bias correction.
+
+Triangulation is linear DLT on undistorted, normalised coordinates with P_left = [I | 0] and
+P_right = [R | T], solved by SVD: the same estimator as ``cv2.undistortPoints`` followed by
+``cv2.triangulatePoints``, so throwcli can be checked against OpenCV to 1e-6. Bouguet's
+``stereo_triangulation`` (the midpoint of the closest points of the two rays) is available as
+``method="midpoint"``; for rays that nearly meet, as here (residuals of a few hundredths of a
+pixel), the two differ by micrometres, and DLT is the default because it has an independent
+reference.
+
+The centre of a sphere's image is not the image of its centre: the silhouette of a ball off
+the optical axis is an ellipse-like outline stretched away from the principal point, and lens
+distortion shifts it further. With ``sphere_bias=True`` the detected circle centres are
+corrected by the bias predicted from the first 3D estimate (project the tangent cone's
+outline through the camera model, fit a circle, compare with the projected centre), then
+triangulated again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from throwcli.camera import StereoCalibration, _project_one, _undistort_one
+
+METHODS = ("dlt", "midpoint")
+_N_OUTLINE = 48
+
+
+@dataclass
+class Triangulation:
+    """Triangulated points.
+
+    Attributes
+    ----------
+    X_left : (n, 3) positions in the left camera's frame (calibration units)
+    X_world : (n, 3) or None, where the calibration has a world transform
+    residual : (n,) RMS reprojection error over both images, px
+    """
+
+    X_left: np.ndarray
+    X_world: np.ndarray | None
+    residual: np.ndarray
+
+
+class StereoRig:
+    """Calibration arrays packed once for the kernels (one per flight, reused per frame)."""
+
+    def __init__(self, calib: StereoCalibration):
+        self.calib = calib
+        L, Rc = calib.left, calib.right
+        self.K1, self.d1, self.t1, self.ti1 = L.K, L.dist14, L.tilt, L.tilt_inv
+        self.K2, self.d2, self.t2, self.ti2 = Rc.K, Rc.dist14, Rc.tilt, Rc.tilt_inv
+        self.R = calib.R
+        self.T = calib.T
+        self.has_world = calib.T_world_left is not None
+        self.W = calib.T_world_left if self.has_world else np.eye(4)
+
+    def triangulate_one(self, ul, vl, ur, vr, method: int = 0, ball_radius: float = 0.0):
+        """One stereo pair of distorted full-frame pixels -> (X_left(3), X_world(3), residual)."""
+        out = np.empty(7)
+        _triangulate_one_kernel(
+            ul, vl, ur, vr, self.K1, self.d1, self.t1, self.ti1, self.K2, self.d2, self.t2, self.ti2,
+            self.R, self.T, self.W, method, ball_radius, out,
+        )
+        return out
+
+
+def triangulate(
+    calib: StereoCalibration,
+    uv_left: np.ndarray,
+    uv_right: np.ndarray,
+    method: str = "dlt",
+    ball_radius: float | None = None,
+) -> Triangulation:
+    """Triangulate distorted full-frame pixel pairs.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+    uv_left, uv_right : (n, 2) array_like
+        Distorted pixels as recorded, full-frame coordinates.
+    method : {"dlt", "midpoint"}
+    ball_radius : float, optional
+        If given (calibration units), the pixels are taken as circle centres of a sphere of
+        this radius and corrected for the sphere-image bias before the final triangulation.
+
+    Returns
+    -------
+    Triangulation
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    uvl = np.ascontiguousarray(np.atleast_2d(uv_left), dtype=np.float64)
+    uvr = np.ascontiguousarray(np.atleast_2d(uv_right), dtype=np.float64)
+    if uvl.shape != uvr.shape or uvl.shape[1] != 2:
+        raise ValueError("uv_left and uv_right must both be (n, 2)")
+    rig = StereoRig(calib)
+    out = np.empty((uvl.shape[0], 7))
+    _triangulate_many(
+        uvl, uvr, rig.K1, rig.d1, rig.t1, rig.ti1, rig.K2, rig.d2, rig.t2, rig.ti2,
+        rig.R, rig.T, rig.W, METHODS.index(method), 0.0 if ball_radius is None else float(ball_radius), out,
+    )
+    return Triangulation(
+        X_left=out[:, 0:3].copy(),
+        X_world=out[:, 3:6].copy() if rig.has_world else None,
+        residual=out[:, 6].copy(),
+    )
+
+
+def sphere_outline_centre(calib_camera, X_cam: np.ndarray, radius: float) -> np.ndarray:
+    """Centre of the circle fitted to a sphere's projected outline (for tests and plots)."""
+    out = np.empty(2)
+    _outline_centre(X_cam[0], X_cam[1], X_cam[2], radius, calib_camera.K, calib_camera.dist14, calib_camera.tilt, out)
+    return out
+
+
+# --- kernels ----------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _dlt(xl, yl, xr, yr, R, T, X):
+    """Linear triangulation by SVD of the 4x4 DLT system (thesis 3.8.1, as OpenCV)."""
+    A = np.empty((4, 4))
+    # P1 = [I|0]
+    A[0, 0] = -1.0
+    A[0, 1] = 0.0
+    A[0, 2] = xl
+    A[0, 3] = 0.0
+    A[1, 0] = 0.0
+    A[1, 1] = -1.0
+    A[1, 2] = yl
+    A[1, 3] = 0.0
+    for j in range(3):
+        A[2, j] = xr * R[2, j] - R[0, j]
+        A[3, j] = yr * R[2, j] - R[1, j]
+    A[2, 3] = xr * T[2] - T[0]
+    A[3, 3] = yr * T[2] - T[1]
+    _, _, vt = np.linalg.svd(A)
+    w = vt[3, 3]
+    X[0] = vt[3, 0] / w
+    X[1] = vt[3, 1] / w
+    X[2] = vt[3, 2] / w
+
+
+@njit(cache=True)
+def _midpoint(xl, yl, xr, yr, R, T, X):
+    """Bouguet's stereo_triangulation: midpoint of the two rays' closest points."""
+    # left ray: s * a, a = (xl, yl, 1); right ray in left frame: C + t * b
+    a0, a1, a2 = xl, yl, 1.0
+    # b = R^T (xr, yr, 1); C = -R^T T
+    b0 = R[0, 0] * xr + R[1, 0] * yr + R[2, 0]
+    b1 = R[0, 1] * xr + R[1, 1] * yr + R[2, 1]
+    b2 = R[0, 2] * xr + R[1, 2] * yr + R[2, 2]
+    c0 = -(R[0, 0] * T[0] + R[1, 0] * T[1] + R[2, 0] * T[2])
+    c1 = -(R[0, 1] * T[0] + R[1, 1] * T[1] + R[2, 1] * T[2])
+    c2 = -(R[0, 2] * T[0] + R[1, 2] * T[1] + R[2, 2] * T[2])
+    aa = a0 * a0 + a1 * a1 + a2 * a2
+    bb = b0 * b0 + b1 * b1 + b2 * b2
+    ab = a0 * b0 + a1 * b1 + a2 * b2
+    ac = a0 * c0 + a1 * c1 + a2 * c2
+    bc = b0 * c0 + b1 * c1 + b2 * c2
+    den = aa * bb - ab * ab
+    if den == 0.0:
+        X[0] = np.nan
+        X[1] = np.nan
+        X[2] = np.nan
+        return
+    s = (ac * bb - ab * bc) / den
+    t = (ab * ac - aa * bc) / den
+    X[0] = 0.5 * (s * a0 + c0 + t * b0)
+    X[1] = 0.5 * (s * a1 + c1 + t * b1)
+    X[2] = 0.5 * (s * a2 + c2 + t * b2)
+
+
+@njit(cache=True)
+def _outline_centre(X0, X1, X2, radius, K, d, tilt, out):
+    """Circle fitted (Kasa) to the projected tangent-cone outline of a sphere."""
+    dist = np.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
+    if radius >= dist:
+        out[0] = np.nan
+        out[1] = np.nan
+        return
+    c0, c1, c2 = X0 / dist, X1 / dist, X2 / dist
+    # an orthonormal basis (e1, e2) perpendicular to the centre direction
+    if abs(c2) < 0.9:
+        e10, e11, e12 = -c1, c0, 0.0
+    else:
+        e10, e11, e12 = 0.0, -c2, c1
+    n = np.sqrt(e10 * e10 + e11 * e11 + e12 * e12)
+    e10, e11, e12 = e10 / n, e11 / n, e12 / n
+    e20 = c1 * e12 - c2 * e11
+    e21 = c2 * e10 - c0 * e12
+    e22 = c0 * e11 - c1 * e10
+    sa = radius / dist
+    ca = np.sqrt(1.0 - sa * sa)
+    us = np.empty(_N_OUTLINE)
+    vs = np.empty(_N_OUTLINE)
+    for k in range(_N_OUTLINE):
+        phi = 2.0 * np.pi * k / _N_OUTLINE
+        cp, sp = np.cos(phi), np.sin(phi)
+        r0 = ca * c0 + sa * (cp * e10 + sp * e20)
+        r1 = ca * c1 + sa * (cp * e11 + sp * e21)
+        r2 = ca * c2 + sa * (cp * e12 + sp * e22)
+        us[k], vs[k] = _project_one(r0, r1, r2, K, d, tilt)
+    # Kasa fit u^2+v^2 + D u + E v + F = 0, each sample weighted by its share of the arc
+    # length: a detector's edge pixels are spread evenly along the outline, not in phi.
+    S = np.zeros((3, 3))
+    b = np.zeros(3)
+    for k in range(_N_OUTLINE):
+        kp = (k + 1) % _N_OUTLINE
+        km = (k - 1) % _N_OUTLINE
+        w = 0.5 * np.sqrt((us[kp] - us[km]) ** 2 + (vs[kp] - vs[km]) ** 2)
+        u = us[k]
+        v = vs[k]
+        row0, row1, row2 = u, v, 1.0
+        rhs = -(u * u + v * v)
+        S[0, 0] += w * row0 * row0
+        S[0, 1] += w * row0 * row1
+        S[0, 2] += w * row0 * row2
+        S[1, 1] += w * row1 * row1
+        S[1, 2] += w * row1 * row2
+        S[2, 2] += w * row2 * row2
+        b[0] += w * row0 * rhs
+        b[1] += w * row1 * rhs
+        b[2] += w * row2 * rhs
+    S[1, 0] = S[0, 1]
+    S[2, 0] = S[0, 2]
+    S[2, 1] = S[1, 2]
+    sol = np.linalg.solve(S, b)
+    out[0] = -0.5 * sol[0]
+    out[1] = -0.5 * sol[1]
+
+
+@njit(cache=True)
+def _sphere_bias(X0, X1, X2, radius, K, d, tilt, bias):
+    """Outline-circle centre minus projected centre, px (the sphere-image bias)."""
+    oc = np.empty(2)
+    _outline_centre(X0, X1, X2, radius, K, d, tilt, oc)
+    u, v = _project_one(X0, X1, X2, K, d, tilt)
+    bias[0] = oc[0] - u
+    bias[1] = oc[1] - v
+
+
+@njit(cache=True)
+def _solve_pair(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, method, X):
+    xl, yl = _undistort_one(ul, vl, K1, d1, t1, ti1)
+    xr, yr = _undistort_one(ur, vr, K2, d2, t2, ti2)
+    if method == 0:
+        _dlt(xl, yl, xr, yr, R, T, X)
+    else:
+        _midpoint(xl, yl, xr, yr, R, T, X)
+
+
+@njit(cache=True)
+def _triangulate_one_kernel(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, W, method, ball_radius, out):
+    """Undistort, triangulate, (optionally) correct the sphere bias, transform, residual."""
+    X = np.empty(3)
+    _solve_pair(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, method, X)
+    if ball_radius > 0.0 and np.isfinite(X[0]) and X[2] > ball_radius:
+        bl = np.empty(2)
+        br = np.empty(2)
+        _sphere_bias(X[0], X[1], X[2], ball_radius, K1, d1, t1, bl)
+        Xr0 = R[0, 0] * X[0] + R[0, 1] * X[1] + R[0, 2] * X[2] + T[0]
+        Xr1 = R[1, 0] * X[0] + R[1, 1] * X[1] + R[1, 2] * X[2] + T[1]
+        Xr2 = R[2, 0] * X[0] + R[2, 1] * X[1] + R[2, 2] * X[2] + T[2]
+        _sphere_bias(Xr0, Xr1, Xr2, ball_radius, K2, d2, t2, br)
+        ul -= bl[0]
+        vl -= bl[1]
+        ur -= br[0]
+        vr -= br[1]
+        _solve_pair(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, method, X)
+    out[0] = X[0]
+    out[1] = X[1]
+    out[2] = X[2]
+    for i in range(3):
+        out[3 + i] = W[i, 0] * X[0] + W[i, 1] * X[1] + W[i, 2] * X[2] + W[i, 3]
+    # residual against the (corrected) centres: what the geometry cannot explain
+    pu, pv = _project_one(X[0], X[1], X[2], K1, d1, t1)
+    Xr0 = R[0, 0] * X[0] + R[0, 1] * X[1] + R[0, 2] * X[2] + T[0]
+    Xr1 = R[1, 0] * X[0] + R[1, 1] * X[1] + R[1, 2] * X[2] + T[1]
+    Xr2 = R[2, 0] * X[0] + R[2, 1] * X[1] + R[2, 2] * X[2] + T[2]
+    qu, qv = _project_one(Xr0, Xr1, Xr2, K2, d2, t2)
+    el = (pu - ul) ** 2 + (pv - vl) ** 2
+    er = (qu - ur) ** 2 + (qv - vr) ** 2
+    out[6] = np.sqrt(0.5 * (el + er))
+
+
+@njit(cache=True)
+def _triangulate_many(uvl, uvr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, W, method, ball_radius, out):
+    for i in range(uvl.shape[0]):
+        _triangulate_one_kernel(
+            uvl[i, 0], uvl[i, 1], uvr[i, 0], uvr[i, 1], K1, d1, t1, ti1, K2, d2, t2, ti2,
+            R, T, W, method, ball_radius, out[i],
+        )
