@@ -65,10 +65,14 @@ class CpuImpl(_Base):
         self.ws = CannyWorkspace(h, w, 2)
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
         self.edges = None
-        if self.params.detector == "hough":
+        if self.params.detector == "ransac":
+            from throwcli.stages.ransac import RansacWorkspace
+
+            self.ransac_ws = RansacWorkspace((h, w), trials=self.params.trials, images=2)
+        else:
             from throwcli.stages.hough import HoughWorkspace
 
-            self.hough_ws = HoughWorkspace(h, w)
+            self.hough_ws = HoughWorkspace((h, w))
 
     def circles(self, left, right, offl, offr, th, windows, timings):
         from throwcli.stages.canny import edges_pair
@@ -83,9 +87,10 @@ class CpuImpl(_Base):
             self.lows[:] = th[0]
             self.highs[:] = th[1]
         t1 = time.perf_counter_ns()
-        edges, points, npts, lows, highs = edges_pair(
+        edges, points, npts = edges_pair(
             self.stack, self.det.backgrounds, self.offsets, self.lows, self.highs, auto, self.ws
         )
+        lows, highs = self.ws.used[:2, 0], self.ws.used[:2, 1]
         t2 = time.perf_counter_ns()
         self.edges = edges
         fits = self._fit(edges, points, npts, windows)
@@ -100,15 +105,16 @@ class CpuImpl(_Base):
     def _fit(self, edges, points, npts, windows):
         p = self.params
         if p.detector == "ransac":
-            from throwcli.stages.ransac import ransac_pair
+            from throwcli.stages.ransac import fits_from_out, ransac_pair
 
             self.rmins[0], self.rmaxs[0] = windows[0]
             self.rmins[1], self.rmaxs[1] = windows[1]
-            return ransac_pair(
+            ransac_pair(
                 points, npts, edges, self.rmins, self.rmaxs, trials=p.trials,
                 seed=frame_seed(p.seed, self.det.current_frame), inlier_tol=p.inlier_tol,
-                draw=p.circle_draw, refine=p.refine, out=self.fit_out,
+                draw=p.circle_draw, refine=p.refine, out=self.fit_out, workspace=self.ransac_ws,
             )
+            return tuple(fits_from_out(self.fit_out))
         from throwcli.stages.hough import hough_circle
 
         return tuple(
