@@ -56,6 +56,14 @@ RADIUS_WINDOW_PAD_PX: float = 3.0
 #: The window used before any 3D position is known (first frames of a flight).
 RADIUS_INITIAL: tuple[float, float] = (8.0, 75.0)
 
+# --- Track gate (beyond the thesis) ------------------------------------------------------
+#: predicted-centre uncertainty: px + fraction of the radius + px per missed frame
+GATE_CENTRE_PX: float = 4.0
+GATE_CENTRE_FRACTION: float = 0.15
+GATE_GAP_PX: float = 4.0
+#: the gate and the automatic radius window need a good frame at most this many frames back
+GATE_MAX_GAP: int = 4
+
 # --- RANSAC (thesis 3.7) -----------------------------------------------------------------
 RANSAC_TRIALS: int = 1024
 RANSAC_INLIER_TOL_PX: float = 1.0
@@ -77,6 +85,16 @@ CATCH_ZONE_CENTRE: tuple[float, float, float] = (0.0, 0.0, 0.8)
 CATCH_ZONE_RADIUS: float = 0.35
 
 
+# --- Background (thesis 3.4 and beyond) -----------------------------------------------------
+#: ``subtract``: thesis eq. 3.4.1, Canny on max(0, frame - background);
+#: ``gate``: Canny on the frame, keeping edges on the boundary of the changed region.
+BACKGROUND_MODE: str = os.environ.get("THROWCLI_BACKGROUND_MODE", "gate")
+#: grey-level change of the 3x3 mean that counts as foreground (sensor noise is ~2-3)
+GATE_TAU: float = 12.0
+#: an edge must have changed and unchanged pixels within this many px
+GATE_BAND_PX: int = 2
+
+
 @dataclass(frozen=True)
 class Thresholds:
     """Canny hysteresis thresholds for one frame; ``auto`` means derive them per image."""
@@ -94,6 +112,7 @@ class DetectParams:
     hough_strategy: str = HOUGH_STRATEGY
     circle_draw: str = CIRCLE_DRAW
     background: bool = True
+    background_mode: str = BACKGROUND_MODE
     threshold_mode: str = "auto"  # auto | fixed | profile
     low: float = CANNY_LOW
     high: float = CANNY_HIGH
@@ -108,4 +127,54 @@ class DetectParams:
     seed: int = RANSAC_SEED
     refine: bool = True
     sphere_bias: bool = True
+    track_gate: bool = True
     backend: str = DEFAULT_BACKEND
+
+# --- prediction, smoothing, evaluation (throwcli.predict, stages.knn, stages.smoothing) ---
+#: Frame rate assumed for a CSV input without frames when --fps is not given and t has < 2 rows.
+PREDICT_DEFAULT_FPS: float = 110.0
+#: Resampling of database trajectories whose t is not on the flight's frame grid: linear | cubic.
+DB_RESAMPLE: str = "linear"
+#: Weighted k-NN: w_i proportional to 1 / (d_i + KNN_WEIGHT_EPS_M), normalised to sum 1.
+KNN_WEIGHT_EPS_M: float = 1e-4
+#: Ballistic-with-drag extension of a reference past its end: a = g - kd |v| v.
+GRAVITY_M_S2: float = 9.81
+#: kd = rho Cd A / (2 m) for a tennis ball (rho 1.2, Cd 0.55, r 0.0335 m, m 0.057 kg), 1/m.
+DRAG_KD_PER_M: float = 0.0204
+#: The prediction horizon stops once the predicted ball is below this height (world z, m) ...
+PREDICT_Z_FLOOR_M: float = 0.0
+#: ... or this long after the last observation, whichever comes first (but it always reaches
+#: the end of the matched references and the end of the input).
+PREDICT_MAX_HORIZON_S: float = 2.0
+#: RTS smoother (constant acceleration per axis): white-noise jerk spectral density
+#: q in m^2/s^5 and measurement noise standard deviation r in m.
+RTS_Q: float = 10.0
+RTS_R_M: float = 0.003
+#: Prior standard deviations of (position m, velocity m/s, acceleration m/s^2) at the first frame.
+RTS_PRIOR_STD: tuple[float, float, float] = (1.0, 10.0, 30.0)
+#: Evaluation defaults.
+EVAL_OBSERVED: tuple[int, ...] = (10, 15, 20, 30)
+EVAL_MAX_QUERIES: int = 30
+
+# --- canny (stages/canny.py) --------------------------------------------------------------
+#: Automatic thresholds also keep high above AUTO_NOISE_FACTOR * median(|G|) over all pixels,
+#: a noise estimate (median |G| is the noise level while edges cover under half the frame).
+AUTO_NOISE_FACTOR: float = 6.0
+#: Most row bands one image is split into for the parallel passes (results do not depend on it).
+CANNY_MAX_BANDS: int = _env_int("THROWCLI_CANNY_MAX_BANDS", 16)
+
+# --- circles (Hough 3.6 / RANSAC 3.7 / least-squares refinement) ---------------------------
+#: Edge points within this distance (px) of a detected circle feed the least-squares refinement.
+CIRCLE_REFINE_BAND_PX: float = 1.5
+#: Select-and-fit passes of the refinement (the band follows the refined circle).
+CIRCLE_REFINE_PASSES: int = 2
+#: A refinement that moves centre or radius further than this (px) is rejected.
+CIRCLE_REFINE_MAX_SHIFT_PX: float = 3.0
+#: Fewest inliers (RANSAC) or votes (Hough) a circle needs; fewer -> status no_circle.
+CIRCLE_MIN_SUPPORT: int = 3
+
+# --- cuda (stages/*_cuda.py, detect_cuda.py) ----------------------------------------------
+#: Hough maximum search on the GPU (thesis 3.6.4): "global" (atomic max) or "shared" (reduction).
+CUDA_HOUGH_MAX_SEARCH: str = os.environ.get("THROWCLI_CUDA_HOUGH_MAX_SEARCH", "shared")
+#: RANSAC generator on the GPU: "counter" (the CPU's, exactly equal) or "xoroshiro".
+CUDA_RANSAC_RNG: str = os.environ.get("THROWCLI_CUDA_RANSAC_RNG", "counter")

@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 
+from throwcli import config
+
 
 
 def build_impl(det, shape: tuple[int, int]):
@@ -62,6 +64,7 @@ class CpuImpl(_Base):
 
         h, w = self.shape
         self.stack = np.zeros((2, h, w), dtype=np.uint8)
+        self.masks = np.zeros((2, h, w), dtype=np.uint8)
         self.ws = CannyWorkspace(h, w, 2)
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
         self.edges = None
@@ -74,7 +77,7 @@ class CpuImpl(_Base):
 
             self.hough_ws = HoughWorkspace((h, w))
 
-    def circles(self, left, right, offl, offr, th, windows, timings):
+    def circles(self, left, right, offl, offr, th, windows, gates, timings):
         from throwcli.stages.canny import edges_pair
 
         t0 = time.perf_counter_ns()
@@ -87,9 +90,21 @@ class CpuImpl(_Base):
             self.lows[:] = th[0]
             self.highs[:] = th[1]
         t1 = time.perf_counter_ns()
+        bgs = self.det.backgrounds
+        mode = self.params.background_mode
+        gate = bgs is not None and mode in ("gate", "subtract-gate")
         edges, points, npts = edges_pair(
-            self.stack, self.det.backgrounds, self.offsets, self.lows, self.highs, auto, self.ws
+            self.stack, None if mode == "gate" else bgs, self.offsets, self.lows, self.highs, auto, self.ws
         )
+        if gate:
+            from throwcli.stages.background import gate_edges_pair
+
+            gate_edges_pair(self.stack, bgs, self.offsets, edges, points, npts,
+                            config.GATE_TAU, config.GATE_BAND_PX, self.masks)
+        if gates is not None:
+            from throwcli.stages.roi import annulus_gate_pair
+
+            annulus_gate_pair(points, npts, edges, gates)
         lows, highs = self.ws.used[:2, 0], self.ws.used[:2, 1]
         t2 = time.perf_counter_ns()
         self.edges = edges
@@ -136,7 +151,7 @@ class OpencvImpl(_Base):
         super().__init__(det, shape)
         self._edges = (np.zeros(shape, np.uint8), np.zeros(shape, np.uint8))
 
-    def circles(self, left, right, offl, offr, th, windows, timings):
+    def circles(self, left, right, offl, offr, th, windows, gates, timings):
         import cv2
 
         from throwcli.stages import opencv_ref

@@ -147,8 +147,26 @@ class FrameDetector:
         self._impl = None  # built lazily at the first frame size
         self.current_frame = 0
 
-    # radius window (thesis 3.6: a window around the expected radius) ------------------
-    def radius_windows(self, frame: int) -> tuple[tuple[float, float], tuple[float, float]]:
+    # radius window and track gate (thesis 3.6: a window around the expected radius) ------
+    def expected_views(self, frame: int):
+        """Predicted (u, v, r, uncertainty) of the ball in each full frame, or None."""
+        pred = self._predict_left(frame)
+        if pred is None:
+            return None
+        X, gap = pred
+        calib = self.flight.calibration
+        Xr = calib.left_to_right(X)[0]
+        views = []
+        for Xc, cam in ((X, calib.left), (Xr, calib.right)):
+            if Xc[2] <= self.ball_radius:
+                return None
+            uv = cam.project(Xc)[0]
+            r = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
+            g = config.GATE_CENTRE_PX + config.GATE_CENTRE_FRACTION * r + config.GATE_GAP_PX * (gap - 1)
+            views.append((float(uv[0]), float(uv[1]), float(r), float(g)))
+        return views
+
+    def radius_windows(self, frame: int, views=None) -> tuple[tuple[float, float], tuple[float, float]]:
         p = self.params
         if p.radius_range is not None:
             return (p.radius_range, p.radius_range)
@@ -156,32 +174,37 @@ class FrameDetector:
             w = _profile_lookup(p.radius_profile, frame)
             if w is not None:
                 return (w, w)
-        X = self._predict_left(frame)
-        if X is None:
+        if views is None:
             return (config.RADIUS_INITIAL, config.RADIUS_INITIAL)
-        Xr = self.flight.calibration.left_to_right(X)[0]
         out = []
-        for Xc, cam in ((X, self.flight.calibration.left), (Xr, self.flight.calibration.right)):
-            if Xc[2] <= self.ball_radius:
-                out.append(config.RADIUS_INITIAL)
-                continue
-            r = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
+        for _, _, r, _ in views:
             half = config.RADIUS_WINDOW_FRACTION * r + config.RADIUS_WINDOW_PAD_PX
             out.append((max(2.0, r - half), r + half))
         return (out[0], out[1])
 
-    def _predict_left(self, frame: int) -> np.ndarray | None:
-        """Where the ball should be: quadratic (or linear) extrapolation of recent positions."""
-        h = [(f, X) for f, X in self.history[-4:] if frame - f <= 6]
-        if not h:
+    def gates(self, views, windows, offsets) -> np.ndarray | None:
+        """Annulus per image (subimage px) where the ball's edge points can lie."""
+        if views is None or not self.params.track_gate:
             return None
-        if len(h) == 1:
-            return h[0][1]
+        g = np.zeros((2, 4))
+        for i, ((u, v, _, unc), (rmin, rmax), off) in enumerate(zip(views, windows, offsets)):
+            g[i] = (u - off[0], v - off[1], max(0.0, rmin - unc), rmax + unc)
+        return g
+
+    def _predict_left(self, frame: int):
+        """Where the ball should be: quadratic (or linear) extrapolation of recent positions.
+
+        Returns (X_left, frames since the last good one) or None without recent history.
+        """
+        h = [(f, X) for f, X in self.history[-5:] if frame - f <= config.GATE_MAX_GAP]
+        if len(h) < 2:
+            return None
         f = np.array([a for a, _ in h], dtype=np.float64)
         X = np.array([b for _, b in h])
-        deg = 2 if len(h) >= 3 else 1
+        deg = 2 if len(h) >= 4 else 1
         coef = np.polyfit(f - f[-1], X, deg)
-        return np.array([np.polyval(coef[:, i], frame - f[-1]) for i in range(3)])
+        X_pred = np.array([np.polyval(coef[:, i], frame - f[-1]) for i in range(3)])
+        return X_pred, int(frame - f[-1])
 
     def thresholds(self, frame: int) -> tuple[float, float] | None:
         """Fixed or light-profile thresholds; None means automatic per image."""
@@ -202,11 +225,13 @@ class FrameDetector:
         self.current_frame = frame
         if self._impl is None or self._impl.shape != left.shape:
             self._impl = build_impl(self, left.shape)
-        windows = self.radius_windows(frame)
+        t0 = time.perf_counter_ns()
+        views = self.expected_views(frame)
+        windows = self.radius_windows(frame, views)
+        gates = self.gates(views, windows, (e.left_offset, e.right_offset))
         th = self.thresholds(frame)
         res = FrameResult(frame=frame, t=t, status="ok", windows=windows)
-        t0 = time.perf_counter_ns()
-        fits, used_th = self._impl.circles(left, right, e.left_offset, e.right_offset, th, windows, timings)
+        fits, used_th = self._impl.circles(left, right, e.left_offset, e.right_offset, th, windows, gates, timings)
         res.left, res.right = fits
         res.thresholds = used_th
         bad = [(side, f) for side, f in (("left", fits[0]), ("right", fits[1])) if not f.ok]

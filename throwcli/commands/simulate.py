@@ -1,9 +1,65 @@
-"""Placeholder until the simulate command is built."""
+"""``throwcli simulate OUT``: synthetic stereo flights and a reference database."""
 
-from throwcli.cli_base import app, fail
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from throwcli.cli_base import app, console, err_console, guarded, progress_enabled
+from throwcli.errors import UsageError
 
 
 @app.command("simulate")
-def _simulate() -> None:
-    """Not built yet."""
-    raise fail("throwcli simulate is not built yet", 1)
+@guarded
+def simulate_command(
+    out: Path = typer.Argument(..., help="Output folder: gets flight_000/, flight_001/, ... and reference_db.csv."),
+    flights: int = typer.Option(1, "--flights", help="Number of flights to render (0: database only)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of everything; the same seed writes the same bytes."),
+    db_size: int = typer.Option(188, "--db-size", help="Trajectories in reference_db.csv (0: none)."),
+    clutter: bool = typer.Option(True, "--clutter/--plain", help="Cluttered lab background or a plain wall."),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", help="Keep at most this many frames per flight (the first in view)."),
+    radius_profile: bool = typer.Option(False, "--radius-profile/--no-radius-profile", help="Write a thesis-style radius profile into flight.toml."),
+) -> None:
+    """Throw simulated tennis balls at the stereo rig and write flights in throwcli's formats."""
+    if flights < 0:
+        raise UsageError(f"--flights must be >= 0; got {flights}")
+    if db_size < 0:
+        raise UsageError(f"--db-size must be >= 0; got {db_size}")
+    if seed < 0:
+        raise UsageError(f"--seed must be >= 0; got {seed}")
+    if max_frames is not None and max_frames < 2:
+        raise UsageError(f"--max-frames must be >= 2; got {max_frames}")
+    if flights == 0 and db_size == 0:
+        raise UsageError("nothing to do: --flights and --db-size are both 0")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"OUT must be a folder; {out} is a file")
+
+    from throwcli.simulate import simulate
+
+    t0 = time.perf_counter()
+    if progress_enabled():
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                      TimeElapsedColumn(), console=err_console, transient=True) as bar:
+            tasks: dict[str, int] = {}
+            names = {"scene": "scene", "frames": "frames", "flight": "flights", "db": "database"}
+
+            def report(stage: str, done: int, total: int) -> None:
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(names.get(stage, stage), total=total)
+                bar.update(tasks[stage], completed=done, total=total)
+
+            result = simulate(out, flights=flights, seed=seed, db_size=db_size, clutter=clutter, progress=report, max_frames=max_frames, radius_profile=radius_profile)
+    else:
+        result = simulate(out, flights=flights, seed=seed, db_size=db_size, clutter=clutter, max_frames=max_frames, radius_profile=radius_profile)
+    dt = time.perf_counter() - t0
+    kind = "cluttered" if clutter else "plain"
+    for folder, n in zip(result.flights, result.frames):
+        console.print(f"{folder}: {n} frames ({kind} background)", highlight=False)
+    if result.db_path is not None:
+        console.print(f"{result.db_path}: {db_size} reference trajectories", highlight=False)
+    console.print(f"simulated {len(result.flights)} flight(s) in {dt:.1f} s (seed {seed})", highlight=False)

@@ -1,0 +1,396 @@
+"""RANSAC circle detection on the CPU (thesis 3.7), the default detector.
+
+Every trial (thesis 3.7: one GPU thread each) draws three edge points, computes the circle
+through them in closed form (3.7.2), drops it when the three are collinear or its radius
+lies outside the window (3.7.3: the radius test instead of point distances), draws the
+circle (trigonometry or Pythagoras, 3.6.3) and counts its pixels that lie on edge pixels
+(3.7.4). The trial with most inliers wins; ties go to the lowest trial index.
+
+Determinism and races. The random indices are a pure function of
+``(seed, image index, trial index)`` (:mod:`~throwcli.stages.rng`), and each ``prange``
+iteration writes only its own slot of the per-trial score array; the winner is then picked
+serially. So a seed gives the same circle at any thread count, and a CUDA kernel using the
+same helpers draws the same triples.
+
+Inlier test. ``inlier_tol = 0`` counts drawn pixels that are edge pixels (the thesis);
+``inlier_tol = k >= 1`` counts drawn pixels with an edge pixel in their
+``(2k+1) x (2k+1)`` neighbourhood (``k = floor(inlier_tol)``; 1 -> 3x3), which forgives the
+one-pixel jitter of Canny edges. The neighbourhood is not searched per drawn pixel: the edge
+points are painted once, dilated, into a per-image mask with a frame stamp (an int32 that
+grows every call), so the mask never needs clearing and each drawn pixel costs one load.
+
+Refinement (beyond the thesis, default on): least squares (Kasa, then Gauss-Newton) on the
+edge points within ``config.CIRCLE_REFINE_BAND_PX`` of the winning circle, twice, for a
+sub-pixel centre and radius. ``score`` stays the winner's inlier count.
+
+The pair kernel runs the left and right image's trials in one ``prange`` region
+(``2 * trials`` iterations), so a stereo pair pays for one thread fork/join.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from throwcli import config
+from throwcli.stages.circle_draw import DRAW_TRIG, count_hits_pythagoras, count_hits_trig, draw_code
+from throwcli.stages.fit import refine_circle
+from throwcli.stages.rng import random_index, seed_to_u64, stream_key
+from throwcli.types import (
+    CIRCLE_BAD_WINDOW,
+    CIRCLE_NO_EDGES,
+    CIRCLE_NONE,
+    CIRCLE_OK,
+    CIRCLE_TOO_FEW,
+    CircleFit,
+)
+
+#: Status codes in column 4 of the kernels' ``out`` rows, and their words.
+STATUS_OK, STATUS_NO_EDGES, STATUS_TOO_FEW, STATUS_NONE, STATUS_BAD_WINDOW = 0, 1, 2, 3, 4
+STATUS_WORDS = (CIRCLE_OK, CIRCLE_NO_EDGES, CIRCLE_TOO_FEW, CIRCLE_NONE, CIRCLE_BAD_WINDOW)
+
+_STAMP_MAX = 2**31 - 2
+
+
+@njit(cache=True)
+def circumcircle(x1, y1, x2, y2, x3, y3):
+    """The circle through three points in closed form (thesis 3.7.2, eqs. 3.7.3-3.7.5).
+
+    Returns ``cx, cy, r, ok``; ``ok`` is False for collinear (or repeated) points.
+    """
+    u2 = x2 - x1
+    v2 = y2 - y1
+    u3 = x3 - x1
+    v3 = y3 - y1
+    d = 2.0 * (u2 * v3 - v2 * u3)
+    if d == 0.0:
+        return 0.0, 0.0, 0.0, False
+    s2 = u2 * u2 + v2 * v2
+    s3 = u3 * u3 + v3 * v3
+    ux = (v3 * s2 - v2 * s3) / d
+    uy = (u2 * s3 - u3 * s2) / d
+    return x1 + ux, y1 + uy, math.sqrt(ux * ux + uy * uy), True
+
+
+@njit(cache=True)
+def trial_circle(points, n, key, t):
+    """Trial ``t``'s three random edge points (thesis 3.7.1; counters 3t..3t+2 of the
+    image's stream ``key``) and the circle through them: ``cx, cy, r, ok``."""
+    c = np.int64(3) * np.int64(t)
+    i = random_index(key, c, n)
+    j = random_index(key, c + 1, n)
+    k = random_index(key, c + 2, n)
+    return circumcircle(
+        np.float64(points[i, 0]),
+        np.float64(points[i, 1]),
+        np.float64(points[j, 0]),
+        np.float64(points[j, 1]),
+        np.float64(points[k, 0]),
+        np.float64(points[k, 1]),
+    )
+
+
+@njit(cache=True)
+def paint_edges(points, n, mask, stamp, k):
+    """Stamp the ``(2k+1)^2`` neighbourhood of every edge point into ``mask``: the edge map
+    dilated by the inlier tolerance, so that thesis 3.7.4's 'does the drawn point lie on an
+    edge point' is one load per drawn pixel."""
+    h = mask.shape[0]
+    w = mask.shape[1]
+    for i in range(n):
+        px = points[i, 0]
+        py = points[i, 1]
+        for y in range(max(py - k, 0), min(py + k, h - 1) + 1):
+            for x in range(max(px - k, 0), min(px + k, w - 1) + 1):
+                mask[y, x] = stamp
+
+
+@njit(cache=True)
+def window_status(n, rmin, rmax, h, w):
+    """Status code of one image before any trial, and the usable ``rmax``: a window must
+    start at >= 1 px, not be empty, and hold a circle that fits the image."""
+    limit = (min(h, w) - 1) / 2.0
+    if not (rmin >= 1.0 and rmin <= rmax and rmin <= limit):
+        return STATUS_BAD_WINDOW, rmax
+    if n == 0:
+        return STATUS_NO_EDGES, rmax
+    if n < 3:
+        return STATUS_TOO_FEW, rmax
+    return STATUS_OK, min(rmax, limit)
+
+
+@njit(cache=True, parallel=True)
+def ransac_kernel(
+    points, n_points, rmins, rmaxs, keys, trials, tol_k, method, refine,
+    band, passes, iters, max_shift, min_support, mask, stamp, scores, out,
+):
+    """RANSAC for ``m`` images at once (thesis 3.7; m = 2: a stereo pair).
+
+    ``points (m, N, 2)`` int32 ``[x, y]``, ``n_points (m,)`` valid rows, ``rmins/rmaxs (m,)``,
+    ``keys (m,)`` uint64 stream keys, ``mask (m, h, w)`` int32 stamp masks, ``scores
+    (m * trials,)`` int32 (trial inliers, -1 dropped), ``out (m, 5)`` float64 rows
+    ``x, y, r, score, status code``.
+    """
+    m = points.shape[0]
+    h = mask.shape[1]
+    w = mask.shape[2]
+    for i in range(m):
+        st, rmax_i = window_status(n_points[i], rmins[i], rmaxs[i], h, w)
+        out[i, 0] = np.nan
+        out[i, 1] = np.nan
+        out[i, 2] = rmax_i  # the usable rmax until the result overwrites it
+        out[i, 3] = 0.0
+        out[i, 4] = st
+        if st == STATUS_OK:
+            paint_edges(points[i], n_points[i], mask[i], stamp, tol_k)
+    for it in prange(m * trials):
+        i = it // trials
+        t = it - i * trials
+        if out[i, 4] != STATUS_OK:
+            scores[it] = -1
+            continue
+        cx, cy, r, ok = trial_circle(points[i], n_points[i], keys[i], t)
+        if not ok or r < rmins[i] or r > out[i, 2]:
+            scores[it] = -1
+            continue
+        # the method branch sits here, not in a callee: Numba/LLVM then keeps the
+        # Pythagoras loop tight (measured ~2x faster than calling count_circle_hits)
+        if method == DRAW_TRIG:
+            scores[it] = count_hits_trig(cx, cy, r, mask[i], stamp)
+        else:
+            scores[it] = count_hits_pythagoras(cx, cy, r, mask[i], stamp)
+    for i in range(m):
+        if out[i, 4] != STATUS_OK:
+            out[i, 2] = np.nan
+            continue
+        best = -1
+        bt = -1
+        for t in range(trials):
+            s = scores[i * trials + t]
+            if s > best:
+                best = s
+                bt = t
+        if best < min_support:
+            out[i, 2] = np.nan
+            out[i, 4] = STATUS_NONE
+            continue
+        cx, cy, r, ok = trial_circle(points[i], n_points[i], keys[i], bt)
+        if refine:
+            cx, cy, r, ok = refine_circle(points[i], n_points[i], cx, cy, r, band, passes, iters, max_shift)
+        out[i, 0] = cx
+        out[i, 1] = cy
+        out[i, 2] = r
+        out[i, 3] = best
+
+
+def inlier_radius(inlier_tol: float) -> int:
+    """The neighbourhood half-width ``k = floor(inlier_tol)`` of an inlier tolerance."""
+    tol = float(inlier_tol)
+    if not (tol >= 0 and math.isfinite(tol)):
+        raise ValueError(f"inlier_tol must be a finite number >= 0, not {inlier_tol!r}")
+    return int(math.floor(tol + 1e-9))
+
+
+class RansacWorkspace:
+    """Buffers for RANSAC on ``images`` images of one size, made once per flight.
+
+    The stamp masks are never cleared: each call paints with a new stamp.
+    """
+
+    def __init__(self, shape: tuple[int, int], trials: int = config.RANSAC_TRIALS, images: int = 2):
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.images = int(images)
+        self.mask = np.zeros((self.images, *self.shape), np.int32)
+        self.scores = np.empty(self.images * max(1, int(trials)), np.int32)
+        self.stamp = 0
+
+    def ensure(self, shape: tuple[int, int], trials: int, images: int) -> None:
+        """Make the buffers fit (grow only; a new shape reallocates)."""
+        if tuple(shape) != self.shape or images > self.images:
+            self.__init__(shape, max(trials, self.scores.size // max(self.images, 1)), max(images, self.images))
+        if self.scores.size < images * trials:
+            self.scores = np.empty(images * trials, np.int32)
+
+    def next_stamp(self) -> int:
+        self.stamp += 1
+        if self.stamp > _STAMP_MAX:
+            self.mask[...] = 0
+            self.stamp = 1
+        return self.stamp
+
+
+def _check_trials(trials) -> int:
+    t = int(trials)
+    if t < 1:
+        raise ValueError(f"trials must be >= 1, not {trials!r}")
+    return t
+
+
+def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, streams, out, workspace):
+    m = points.shape[0]
+    trials = _check_trials(trials)
+    k = inlier_radius(inlier_tol)
+    method = draw_code(draw)
+    ws = workspace if workspace is not None else RansacWorkspace(shape, trials, m)
+    ws.ensure(shape, trials, m)
+    s = seed_to_u64(seed)
+    keys = np.array([stream_key(s, np.uint64(st)) for st in streams], dtype=np.uint64)
+    ransac_kernel(
+        points, n_points, rmins, rmaxs, keys, trials, k, method, bool(refine),
+        float(config.CIRCLE_REFINE_BAND_PX), int(config.CIRCLE_REFINE_PASSES),
+        int(config.RANSAC_REFINE_ITERS), float(config.CIRCLE_REFINE_MAX_SHIFT_PX),
+        int(config.CIRCLE_MIN_SUPPORT), ws.mask[:m], np.int32(ws.next_stamp()), ws.scores, out,
+    )
+    return out
+
+
+def fits_from_out(out: np.ndarray) -> list[CircleFit]:
+    """The kernels' ``(m, 5)`` result rows as :class:`CircleFit` objects."""
+    fits = []
+    for row in np.asarray(out):
+        code = int(row[4])
+        if code == STATUS_OK:
+            fits.append(CircleFit(float(row[0]), float(row[1]), float(row[2]), float(row[3]), CIRCLE_OK))
+        else:
+            fits.append(CircleFit.failed(STATUS_WORDS[code]))
+    return fits
+
+
+def _coerce_points(points, h: int, w: int) -> np.ndarray:
+    p = np.ascontiguousarray(points, dtype=np.int32)
+    if p.size == 0:
+        return p.reshape(0, 2)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"points must be an (n, 2) array of [x, y], not shape {p.shape}")
+    if p[:, 0].min() < 0 or p[:, 1].min() < 0 or p[:, 0].max() >= w or p[:, 1].max() >= h:
+        raise ValueError("points must lie inside the edge image")
+    return p
+
+
+def ransac_circle(
+    points: np.ndarray,
+    edges: np.ndarray,
+    rmin: float,
+    rmax: float,
+    *,
+    trials: int = config.RANSAC_TRIALS,
+    seed: int = config.RANSAC_SEED,
+    inlier_tol: float = config.RANSAC_INLIER_TOL_PX,
+    draw: str = config.CIRCLE_DRAW,
+    refine: bool = True,
+    image_index: int = 0,
+    workspace: RansacWorkspace | None = None,
+) -> CircleFit:
+    """Find the circle with a radius in ``[rmin, rmax]`` best supported by the edge points.
+
+    Parameters
+    ----------
+    points : (n, 2) int32
+        Edge points ``[x, y]`` (x column, y row), the non-zero pixels of ``edges`` (raster
+        order from the Canny stage; any order works).
+    edges : (h, w) array
+        The edge map; gives the image size (the inlier test uses ``points``).
+    rmin, rmax : float
+        Radius window in px; ``rmax`` is clipped to ``(min(h, w) - 1) / 2``.
+    trials : int
+        Number of random triples (thesis: 1024).
+    seed : int
+        Seed of the counter-based generator; a seed gives the same result at any thread count.
+    inlier_tol : float
+        0: a drawn pixel is an inlier when it is an edge pixel; k >= 1: when an edge pixel
+        lies in its ``(2k+1)^2`` neighbourhood (1 -> 3x3).
+    draw : {"pythagoras", "trig"}
+        How the trial circles are drawn (thesis 3.6.3).
+    refine : bool
+        Least-squares refinement on the winner's nearby edge points (sub-pixel result).
+    image_index : int
+        Random stream: 0 draws the triples of the left image of :func:`ransac_pair`, 1 the right.
+    workspace : RansacWorkspace, optional
+        Reused buffers (``images >= 1``); ``workspace.scores[:trials]`` holds the trials'
+        inlier counts afterwards (-1: dropped).
+
+    Returns
+    -------
+    CircleFit
+        ``score`` = the winner's inlier count; or failed with ``bad_radius_window``,
+        ``no_edges``, ``too_few_edges`` or ``no_circle`` (no trial kept, e.g. only
+        collinear triples, or fewer than ``config.CIRCLE_MIN_SUPPORT`` inliers).
+    """
+    e = np.asarray(edges)
+    if e.ndim != 2:
+        raise ValueError(f"edges must be a 2-D image, not shape {e.shape}")
+    h, w = e.shape
+    p = _coerce_points(points, h, w)
+    n = p.shape[0]
+    pts = p.reshape(1, n, 2) if n else np.zeros((1, 1, 2), np.int32)
+    out = np.empty((1, 5), np.float64)
+    _run(
+        pts, np.array([n], np.int64), (h, w), np.array([float(rmin)]), np.array([float(rmax)]),
+        trials, seed, inlier_tol, draw, refine, (int(image_index),), out, workspace,
+    )
+    return fits_from_out(out)[0]
+
+
+def ransac_pair(
+    points: np.ndarray,
+    n_points: np.ndarray,
+    edges: np.ndarray,
+    rmins: np.ndarray,
+    rmaxs: np.ndarray,
+    trials: int = config.RANSAC_TRIALS,
+    seed: int = config.RANSAC_SEED,
+    inlier_tol: float = config.RANSAC_INLIER_TOL_PX,
+    draw: str = config.CIRCLE_DRAW,
+    refine: bool = True,
+    out: np.ndarray | None = None,
+    workspace: RansacWorkspace | None = None,
+) -> np.ndarray:
+    """RANSAC on a stereo pair in one parallel region (the pipeline's entry point).
+
+    Parameters
+    ----------
+    points : (2, N, 2) int32
+        Left and right edge points ``[x, y]``; rows ``>= n_points[i]`` are ignored.
+    n_points : (2,) int
+        Valid edge points per image.
+    edges : (2, h, w) array
+        Edge maps (give the image size).
+    rmins, rmaxs : (2,) float
+        Radius window per image.
+    trials, seed, inlier_tol, draw, refine
+        As :func:`ransac_circle`; image ``i`` draws from random stream ``i``, so
+        ``ransac_pair(...)[i]`` equals ``ransac_circle(..., image_index=i)``.
+    out : (2, 5) float64, optional
+        Result rows ``x, y, r, score, status code`` (``STATUS_WORDS[code]``; x, y, r NaN
+        unless ok), filled in place and returned; see :func:`fits_from_out`.
+    workspace : RansacWorkspace, optional
+        Reused buffers (make one per flight).
+
+    Returns
+    -------
+    out : (2, 5) float64
+    """
+    pts = np.asarray(points)
+    if pts.ndim != 3 or pts.shape[2] != 2:
+        raise ValueError(f"points must be (m, N, 2), not shape {pts.shape}")
+    if pts.dtype != np.int32 or not pts.flags.c_contiguous:
+        pts = np.ascontiguousarray(pts, dtype=np.int32)
+    m = pts.shape[0]
+    e = np.asarray(edges)
+    if e.ndim != 3 or e.shape[0] != m:
+        raise ValueError(f"edges must be ({m}, h, w), not shape {e.shape}")
+    npts = np.asarray(n_points, dtype=np.int64).reshape(m)
+    if (npts < 0).any() or (npts > pts.shape[1]).any():
+        raise ValueError("n_points must lie in [0, N]")
+    if pts.shape[1] == 0:
+        pts = np.zeros((m, 1, 2), np.int32)
+    lo = np.asarray(rmins, dtype=np.float64).reshape(m)
+    hi = np.asarray(rmaxs, dtype=np.float64).reshape(m)
+    if out is None:
+        out = np.empty((m, 5), np.float64)
+    elif out.shape != (m, 5) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous ({m}, 5) float64 array")
+    _run(pts, npts, e.shape[1:], lo, hi, trials, seed, inlier_tol, draw, refine, tuple(range(m)), out, workspace)
+    return out
