@@ -139,8 +139,11 @@ def test_offsets_clamp_and_contain_the_ball(rig):
             r = plan.r[side]
             assert np.all(col - r >= 0) and np.all(col + r <= SUBIMAGE - 1)
             assert np.all(row - r >= 0) and np.all(row + r <= SUBIMAGE - 1)
-        # the last frames of these flights are at the bottom edge of the frame: clamped
-        assert plan.offsets["left"][:, 1].max() == h - SUBIMAGE
+        # the crop follows the ball with only a few px of jitter
+        for side in ("left", "right"):
+            centre = plan.offsets[side] + (SUBIMAGE - 1) / 2
+            inside = np.all((plan.offsets[side] > 0) & (plan.offsets[side] < np.array([w, h]) - SUBIMAGE), axis=1)
+            assert np.abs(centre[inside] - plan.uv[side][inside]).max() < 8.0
 
 
 def test_ray_map_inverts_the_lens(rig):
@@ -199,6 +202,7 @@ def test_render_centroid_and_brightening(rig, plain_cache):
     params, seam = render.material_params(), render.seam_curve()
     n = plan.pos.shape[0]
     peaks = {}
+    body = {}
     for k in (0, n // 2, n - 1):
         for side in ("left", "right"):
             render_frame(plain_cache, plan, side, k, ws, params, seam, noise=False)
@@ -211,8 +215,11 @@ def test_render_centroid_and_brightening(rig, plain_cache):
             assert a.sum() == pytest.approx(np.pi * plan.r[side][k] ** 2, rel=0.03)
             inside = a > 0.999
             peaks[(k, side)] = np.percentile(ws.radiance[inside], 99)
+            body[(k, side)] = np.median(ws.radiance[inside])
     for side in ("left", "right"):
-        assert peaks[(n - 1, side)] > peaks[(0, side)] + 40
+        # the ball brightens as it nears the floodlights, and its highlight grows
+        assert body[(n - 1, side)] > body[(0, side)] + 30
+        assert peaks[(n - 1, side)] > peaks[(0, side)] + 20
         assert peaks[(n - 1, side)] >= 250  # the highlight saturates close to the lights
 
 

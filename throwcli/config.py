@@ -63,6 +63,26 @@ GATE_CENTRE_FRACTION: float = 0.15
 GATE_GAP_PX: float = 4.0
 #: the gate and the automatic radius window need a good frame at most this many frames back
 GATE_MAX_GAP: int = 4
+#: recent good positions the track prediction is fitted to
+PREDICT_POINTS: int = 6
+
+#: the cropping unit centres each subimage roughly on the ball (thesis 3.1): without a track,
+#: the ball's centre is taken to lie within this many px of the subimage centre (0: no prior)
+CROP_PRIOR_PX: float = float(os.environ.get("THROWCLI_CROP_PRIOR_PX", 45.0))
+#: radius window half-width (fraction of the radius) when it comes from the crop prior
+CROP_RADIUS_FRACTION: float = 0.3
+
+# --- Stereo consistency (beyond the thesis) ------------------------------------------------
+#: a detection pair is trusted when its triangulation residual is at most this (px) ...
+STEREO_MAX_RESIDUAL_PX: float = 2.5
+#: ... and both radii are within this fraction (+ pad px) of f R / Z at the triangulated depth
+STEREO_RADIUS_TOL: float = 0.25
+STEREO_RADIUS_PAD_PX: float = 1.5
+#: ... and it lies within this distance (m per frame since the last good one) of the track's
+#: prediction (the ball moves ~5 cm per frame; a good prediction misses by millimetres)
+TRACK_MAX_JUMP_M: float = 0.03
+#: distinct candidate circles per image searched when the first pair is not consistent
+ACQUIRE_CANDIDATES: int = 6
 
 # --- RANSAC (thesis 3.7) -----------------------------------------------------------------
 RANSAC_TRIALS: int = 1024
@@ -128,6 +148,7 @@ class DetectParams:
     refine: bool = True
     sphere_bias: bool = True
     track_gate: bool = True
+    stereo_check: bool = True
     backend: str = DEFAULT_BACKEND
 
 # --- prediction, smoothing, evaluation (throwcli.predict, stages.knn, stages.smoothing) ---

@@ -44,6 +44,10 @@ class _Base:
         self.frame = 0
         self.tri_out = np.empty(7)
 
+    def candidates(self, kmax: int):
+        """Alternative circles per image for stereo-consistent acquisition (None: not offered)."""
+        return None
+
     def triangulate(self, ul, vl, ur, vr) -> np.ndarray:
         rig = self.det.rig
         from throwcli.stages.stereo import _triangulate_one_kernel
@@ -68,6 +72,7 @@ class CpuImpl(_Base):
         self.ws = CannyWorkspace(h, w, 2)
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
         self.edges = None
+        self._last = None
         if self.params.detector == "ransac":
             from throwcli.stages.ransac import RansacWorkspace
 
@@ -108,6 +113,9 @@ class CpuImpl(_Base):
         lows, highs = self.ws.used[:2, 0], self.ws.used[:2, 1]
         t2 = time.perf_counter_ns()
         self.edges = edges
+        self._last = (points, npts)
+        self.rmins[0], self.rmaxs[0] = windows[0]
+        self.rmins[1], self.rmaxs[1] = windows[1]
         fits = self._fit(edges, points, npts, windows)
         t3 = time.perf_counter_ns()
         if timings is not None:
@@ -122,8 +130,6 @@ class CpuImpl(_Base):
         if p.detector == "ransac":
             from throwcli.stages.ransac import fits_from_out, ransac_pair
 
-            self.rmins[0], self.rmaxs[0] = windows[0]
-            self.rmins[1], self.rmaxs[1] = windows[1]
             ransac_pair(
                 points, npts, edges, self.rmins, self.rmaxs, trials=p.trials,
                 seed=frame_seed(p.seed, self.det.current_frame), inlier_tol=p.inlier_tol,
@@ -142,6 +148,24 @@ class CpuImpl(_Base):
 
     def last_edges(self):
         return (self.edges[0].copy(), self.edges[1].copy())
+
+    def candidates(self, kmax: int):
+        """Distinct candidate circles per image from RANSAC trials on the last frame's edges
+        (run here when the detector is Hough)."""
+        from throwcli.stages.ransac import RansacWorkspace, ransac_candidates, ransac_pair
+
+        p = self.params
+        if self._last is None:
+            return None
+        points, npts = self._last
+        seed = frame_seed(p.seed, self.det.current_frame)
+        if p.detector != "ransac":
+            if not hasattr(self, "ransac_ws"):
+                self.ransac_ws = RansacWorkspace(self.shape, trials=p.trials, images=2)
+            ransac_pair(points, npts, self.edges, self.rmins, self.rmaxs, trials=p.trials, seed=seed,
+                        inlier_tol=p.inlier_tol, draw=p.circle_draw, refine=False, out=np.zeros((2, 5)),
+                        workspace=self.ransac_ws)
+        return ransac_candidates(points, npts, self.rmins, self.rmaxs, seed, self.ransac_ws, p.trials, kmax)
 
 
 class OpencvImpl(_Base):

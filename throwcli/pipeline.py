@@ -137,6 +137,9 @@ class FrameDetector:
 
     def __init__(self, flight: Flight, params: DetectParams, backend: str):
         self.flight = flight
+        if backend == "opencv":
+            # the reference stays a plain OpenCV pipeline: no gate, no stereo check
+            params = DetectParams(**{**params.__dict__, "track_gate": False, "stereo_check": False})
         self.params = params
         self.backend = backend
         self.rig = StereoRig(flight.calibration)
@@ -145,16 +148,40 @@ class FrameDetector:
         self.backgrounds = flight.backgrounds() if params.background else None
         self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
         self._impl = None  # built lazily at the first frame size
+        self._pred = None  # this frame's track prediction (X_left, gap) or None
         self.current_frame = 0
 
     # radius window and track gate (thesis 3.6: a window around the expected radius) ------
-    def expected_views(self, frame: int):
-        """Predicted (u, v, r, uncertainty) of the ball in each full frame, or None."""
+    def expected_views(self, frame: int, offsets, shape):
+        """Predicted (u, v, r, centre uncertainty, radius fraction) per full frame, or None.
+
+        From the track when recent good frames exist; otherwise from the cropping unit,
+        which centres each subimage roughly on the ball (thesis 3.1): triangulating the two
+        subimage centres gives a rough 3D position, hence a radius window and a gate.
+        """
         pred = self._predict_left(frame)
-        if pred is None:
-            return None
-        X, gap = pred
+        self._pred = pred
         calib = self.flight.calibration
+        if pred is not None:
+            X, gap = pred
+            unc = None
+            frac = config.RADIUS_WINDOW_FRACTION
+        elif config.CROP_PRIOR_PX > 0:
+            h, w = shape
+            W, H = calib.image_size
+            for x0, y0 in offsets:
+                if x0 <= 0 or y0 <= 0 or x0 + w >= W or y0 + h >= H:
+                    return None  # a crop clamped at the frame's edge is not centred on the ball
+            cu = np.array([[offsets[0][0] + (w - 1) / 2, offsets[0][1] + (h - 1) / 2]])
+            cv = np.array([[offsets[1][0] + (w - 1) / 2, offsets[1][1] + (h - 1) / 2]])
+            out = self.rig.triangulate_one(cu[0, 0], cu[0, 1], cv[0, 0], cv[0, 1])
+            X = out[0:3]
+            if not np.all(np.isfinite(X)):
+                return None
+            unc = config.CROP_PRIOR_PX
+            frac = config.CROP_RADIUS_FRACTION
+        else:
+            return None
         Xr = calib.left_to_right(X)[0]
         views = []
         for Xc, cam in ((X, calib.left), (Xr, calib.right)):
@@ -162,8 +189,8 @@ class FrameDetector:
                 return None
             uv = cam.project(Xc)[0]
             r = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
-            g = config.GATE_CENTRE_PX + config.GATE_CENTRE_FRACTION * r + config.GATE_GAP_PX * (gap - 1)
-            views.append((float(uv[0]), float(uv[1]), float(r), float(g)))
+            g = unc if unc is not None else config.GATE_CENTRE_PX + config.GATE_CENTRE_FRACTION * r + config.GATE_GAP_PX * (gap - 1)
+            views.append((float(uv[0]), float(uv[1]), float(r), float(g), float(frac)))
         return views
 
     def radius_windows(self, frame: int, views=None) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -177,8 +204,8 @@ class FrameDetector:
         if views is None:
             return (config.RADIUS_INITIAL, config.RADIUS_INITIAL)
         out = []
-        for _, _, r, _ in views:
-            half = config.RADIUS_WINDOW_FRACTION * r + config.RADIUS_WINDOW_PAD_PX
+        for _, _, r, _, frac in views:
+            half = frac * r + config.RADIUS_WINDOW_PAD_PX
             out.append((max(2.0, r - half), r + half))
         return (out[0], out[1])
 
@@ -187,7 +214,7 @@ class FrameDetector:
         if views is None or not self.params.track_gate:
             return None
         g = np.zeros((2, 4))
-        for i, ((u, v, _, unc), (rmin, rmax), off) in enumerate(zip(views, windows, offsets)):
+        for i, ((u, v, _, unc, _), (rmin, rmax), off) in enumerate(zip(views, windows, offsets)):
             g[i] = (u - off[0], v - off[1], max(0.0, rmin - unc), rmax + unc)
         return g
 
@@ -196,12 +223,17 @@ class FrameDetector:
 
         Returns (X_left, frames since the last good one) or None without recent history.
         """
-        h = [(f, X) for f, X in self.history[-5:] if frame - f <= config.GATE_MAX_GAP]
+        last = self.history[-config.PREDICT_POINTS:]
+        if not last or frame - last[-1][0] > config.GATE_MAX_GAP:
+            return None
+        h = [(f, X) for f, X in last if last[-1][0] - f < 2 * config.PREDICT_POINTS]
         if len(h) < 2:
             return None
         f = np.array([a for a, _ in h], dtype=np.float64)
         X = np.array([b for _, b in h])
-        deg = 2 if len(h) >= 4 else 1
+        # a least-squares line: gravity bends the path by < 1 mm over a frame, while a
+        # quadratic through few far (noisy-depth) points extrapolates noise by centimetres
+        deg = 1
         coef = np.polyfit(f - f[-1], X, deg)
         X_pred = np.array([np.polyval(coef[:, i], frame - f[-1]) for i in range(3)])
         return X_pred, int(frame - f[-1])
@@ -226,7 +258,7 @@ class FrameDetector:
         if self._impl is None or self._impl.shape != left.shape:
             self._impl = build_impl(self, left.shape)
         t0 = time.perf_counter_ns()
-        views = self.expected_views(frame)
+        views = self.expected_views(frame, (e.left_offset, e.right_offset), left.shape)
         windows = self.radius_windows(frame, views)
         gates = self.gates(views, windows, (e.left_offset, e.right_offset))
         th = self.thresholds(frame)
@@ -234,33 +266,91 @@ class FrameDetector:
         fits, used_th = self._impl.circles(left, right, e.left_offset, e.right_offset, th, windows, gates, timings)
         res.left, res.right = fits
         res.thresholds = used_th
+        t1 = time.perf_counter_ns()
+        sol = self._solve(fits, e) if fits[0].ok and fits[1].ok else None
+        if self.params.stereo_check and (sol is None or not sol[1]):
+            # inconsistent or missing: search the detectors' other candidates for a pair
+            # that the stereo geometry and the ball's known size agree on
+            alt = self._acquire(e)
+            if alt is not None:
+                fits, sol = alt
+                res.left, res.right = fits
+        if timings is not None:
+            timings["triangulate"] = (time.perf_counter_ns() - t1) / 1e6
         bad = [(side, f) for side, f in (("left", fits[0]), ("right", fits[1])) if not f.ok]
         if bad:
             side, f = bad[0]
             res.status = f"{side}_{f.status}"
             self._record_timing(timings, "total", t0)
             return res
+        res.uv_left = (fits[0].x + e.left_offset[0], fits[0].y + e.left_offset[1])
+        res.uv_right = (fits[1].x + e.right_offset[0], fits[1].y + e.right_offset[1])
+        if sol is None:
+            res.status = "triangulation_failed"
+            self._record_timing(timings, "total", t0)
+            return res
+        out, consistent = sol
+        res.residual = float(out[6])
+        if self.params.stereo_check and not consistent:
+            res.status = "stereo_mismatch"
+            self._record_timing(timings, "total", t0)
+            return res
+        res.X_left = out[0:3].copy()
+        res.X_world = out[3:6].copy() if self.rig.has_world else res.X_left.copy()
+        self.history.append((frame, res.X_left))
+        self._record_timing(timings, "total", t0)
+        return res
+
+    def _solve(self, fits, e):
+        """Triangulate one pair of circles; returns (out[7], consistent) or None."""
         ul = fits[0].x + e.left_offset[0]
         vl = fits[0].y + e.left_offset[1]
         ur = fits[1].x + e.right_offset[0]
         vr = fits[1].y + e.right_offset[1]
-        res.uv_left = (ul, vl)
-        res.uv_right = (ur, vr)
-        t1 = time.perf_counter_ns()
         out = self._impl.triangulate(ul, vl, ur, vr)
-        if timings is not None:
-            timings["triangulate"] = (time.perf_counter_ns() - t1) / 1e6
         X = out[0:3]
-        if not np.all(np.isfinite(X)) or X[2] <= 0:
-            res.status = "triangulation_failed"
-            self._record_timing(timings, "total", t0)
-            return res
-        res.X_left = X.copy()
-        res.X_world = out[3:6].copy() if self.rig.has_world else X.copy()
-        res.residual = float(out[6])
-        self.history.append((frame, res.X_left))
-        self._record_timing(timings, "total", t0)
-        return res
+        if not np.all(np.isfinite(X)) or X[2] <= self.ball_radius:
+            return None
+        return out.copy(), self._consistent(out, fits[0].r, fits[1].r)
+
+    def _consistent(self, out, r_left: float, r_right: float) -> bool:
+        """Stereo residual small, and both radii what a ball of the known size at that depth shows."""
+        if out[6] > config.STEREO_MAX_RESIDUAL_PX:
+            return False
+        calib = self.flight.calibration
+        Xl = out[0:3]
+        if self._pred is not None:
+            # a ball cannot jump: stay near where the track says it is
+            X_pred, gap = self._pred
+            if np.linalg.norm(Xl - X_pred) > config.TRACK_MAX_JUMP_M * gap:
+                return False
+        Xr = calib.left_to_right(Xl)[0]
+        for Xc, cam, r in ((Xl, calib.left, r_left), (Xr, calib.right, r_right)):
+            if Xc[2] <= self.ball_radius:
+                return False
+            r_exp = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
+            if abs(r - r_exp) > config.STEREO_RADIUS_TOL * r_exp + config.STEREO_RADIUS_PAD_PX:
+                return False
+        return True
+
+    def _acquire(self, e):
+        """The most consistent pair among each image's candidate circles, or None."""
+        cands = self._impl.candidates(config.ACQUIRE_CANDIDATES)
+        if cands is None or len(cands[0]) == 0 or len(cands[1]) == 0:
+            return None
+        best = None
+        for a in cands[0]:
+            for b in cands[1]:
+                fa = CircleFit(float(a[0]), float(a[1]), float(a[2]), float(a[3]))
+                fb = CircleFit(float(b[0]), float(b[1]), float(b[2]), float(b[3]))
+                sol = self._solve((fa, fb), e)
+                if sol is None or not sol[1]:
+                    continue
+                # prefer well-supported pairs, then small residuals
+                cost = sol[0][6] - 0.02 * (a[3] + b[3])
+                if best is None or cost < best[0]:
+                    best = (cost, (fa, fb), sol)
+        return None if best is None else (best[1], best[2])
 
     @staticmethod
     def _record_timing(timings, key, t0):

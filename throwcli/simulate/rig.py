@@ -3,7 +3,7 @@
 Thesis 3.1: two IDS uEye UI-3370CP cameras, convergent, baseline about 0.92 m, 2048x800 px
 at 110 FPS, calibrated with Bouguet's toolbox (distortion and skew), four 500 W halogen
 floodlights. The numbers below put the cameras 0.5 m behind the robot base and 1.2 m high,
-pitched 11 degrees up and toed in 10 degrees each, so that a throw from the device 2.5 m
+pitched 2 degrees up and toed in 10 degrees each, so that a throw from the device 2.5 m
 in front of the robot enters the frames shortly after launch with a radius of ~18 px and
 leaves them near the robot at ~57 px.
 
@@ -23,7 +23,7 @@ IMAGE_SIZE = (2048, 800)  # width, height (the cameras' 110 FPS mode)
 FPS = 110.0
 BASELINE_M = 0.92
 RIG_CENTRE = (-0.5, 0.0, 1.2)  # midpoint between the optical centres, world m
-PITCH_DEG = 11.0  # up
+PITCH_DEG = 2.0  # up: the flight then crosses the middle of the frames
 TOE_IN_DEG = 10.0  # each camera turned towards the other's side
 #: per-camera mounting imperfections (yaw, pitch, roll offsets in degrees)
 MOUNT_ERROR_DEG = {"left": (0.15, -0.10, 0.30), "right": (-0.20, 0.12, -0.25)}

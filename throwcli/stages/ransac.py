@@ -394,3 +394,74 @@ def ransac_pair(
         raise ValueError(f"out must be a C-contiguous ({m}, 5) float64 array")
     _run(pts, npts, e.shape[1:], lo, hi, trials, seed, inlier_tol, draw, refine, tuple(range(m)), out, workspace)
     return out
+
+
+# --- candidates for stereo-consistent acquisition (beyond the thesis) -----------------------
+
+
+@njit(cache=True)
+def _top_candidates(points, n, key, scores, rmin, rmax, kmax, min_sep_frac, band, passes, iters, max_shift, out):
+    """The ``kmax`` best distinct trial circles of one image, refined: rows x, y, r, score.
+
+    A trial is distinct when its centre lies farther than ``min_sep_frac * r`` from every
+    circle already taken; ties keep the lower trial index (argsort is stable).
+    """
+    order = np.argsort(-scores.astype(np.int64), kind="mergesort")
+    k = 0
+    for oi in range(order.size):
+        t = order[oi]
+        s = scores[t]
+        if s <= 0 or k >= kmax:
+            break
+        cx, cy, r, ok = trial_circle(points, n, key, t)
+        if not ok or r < rmin or r > rmax:
+            continue
+        far = True
+        for j in range(k):
+            dx = cx - out[j, 0]
+            dy = cy - out[j, 1]
+            lim = min_sep_frac * max(r, out[j, 2])
+            if dx * dx + dy * dy < lim * lim:
+                far = False
+                break
+        if not far:
+            continue
+        rx, ry, rr, rok = refine_circle(points, n, cx, cy, r, band, passes, iters, max_shift)
+        out[k, 0] = rx
+        out[k, 1] = ry
+        out[k, 2] = rr
+        out[k, 3] = s
+        k += 1
+    return k
+
+
+def ransac_candidates(points, n_points, rmins, rmaxs, seed, workspace: RansacWorkspace, trials: int, kmax: int = 6) -> list[np.ndarray]:
+    """Distinct candidate circles of each image from the trials of the last :func:`ransac_pair`.
+
+    Parameters
+    ----------
+    points, n_points, rmins, rmaxs, seed, trials
+        Exactly as passed to the :func:`ransac_pair` call whose ``workspace`` this is.
+    kmax : int
+        Candidates per image at most.
+
+    Returns
+    -------
+    list of (k_i, 4) float64 arrays ``x, y, r, score``, best first.
+    """
+    s = seed_to_u64(seed)
+    res = []
+    for i in range(points.shape[0]):
+        out = np.zeros((kmax, 4))
+        n = int(n_points[i])
+        if n < 3:
+            res.append(out[:0])
+            continue
+        key = np.array([stream_key(s, np.uint64(i))], dtype=np.uint64)[0]
+        k = _top_candidates(
+            points[i], n, key, workspace.scores[i * trials : (i + 1) * trials], float(rmins[i]), float(rmaxs[i]),
+            int(kmax), 0.5, float(config.CIRCLE_REFINE_BAND_PX), int(config.CIRCLE_REFINE_PASSES),
+            int(config.RANSAC_REFINE_ITERS), float(config.CIRCLE_REFINE_MAX_SHIFT_PX), out,
+        )
+        res.append(out[:k])
+    return res

@@ -1,0 +1,175 @@
+"""throwcli bench: well-formed CSVs and plots on a tiny flight, the summaries, the sweeps' inputs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from throwcli import bench as B
+from throwcli.cli import app
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def write_dummy_db(path: Path, n: int = 12, fps: float = 110.0) -> Path:
+    pos, L = B.dummy_trajectories(n, 92, fps, seed=3)
+    rows = [(i, j, *pos[i, j], j / fps) for i in range(n) for j in range(L[i])]
+    pd.DataFrame(rows, columns=["trajectory", "index", "x", "y", "z", "t"]).to_csv(path, index=False)
+    return path
+
+
+def run_bench(flight: Path, out: Path, *extra: str):
+    out.parent.mkdir(parents=True, exist_ok=True)
+    db = write_dummy_db(out.parent / "db.csv")
+    args = ["bench", str(flight), "--repeat", "2", "--db", str(db), "--min-observed", "2", "--out", str(out), *extra]
+    return CliRunner().invoke(app, args, catch_exceptions=False)
+
+
+def assert_valid_png(p: Path):
+    import matplotlib.image as mpimg
+
+    assert p.read_bytes()[:8] == PNG_MAGIC
+    img = mpimg.imread(p)
+    assert img.ndim == 3 and img.shape[0] > 50 and img.shape[1] > 50
+
+
+@pytest.fixture(scope="module")
+def bench_out(tmp_path_factory):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conftest import write_tiny_flight
+
+    root = tmp_path_factory.mktemp("bench")
+    flight = write_tiny_flight(root / "tiny")
+    out = root / "out"
+    res = run_bench(flight, out, "--substeps")
+    assert res.exit_code == 0, res.output
+    return out, res.output
+
+
+def test_timings_csv_well_formed(bench_out):
+    out, _ = bench_out
+    t = pd.read_csv(out / "timings.csv")
+    assert list(t.columns) == ["flight", "frame", "repeat", "stage", "backend", "ms"]
+    assert np.all(np.isfinite(t.ms)) and (t.ms >= 0).all()
+    assert set(t.backend) == {"cpu", "opencv"}
+    assert set(t.repeat) == {0, 1}
+    cpu = t[t.backend == "cpu"]
+    want = set(B.PIPELINE_STAGES) | set(B.COMPONENT_STAGES) | set(B.SUBSTEPS)
+    assert set(cpu.stage) == want
+    assert set(t[t.backend == "opencv"].stage) == set(B.OPENCV_STAGES)
+    # one value per frame and repeat for each per-frame stage (the tiny flight detects every frame)
+    for stage in ("prepare", "edges", "circles", "triangulate", "detect", "total", "background", "canny", "gaussian", "hysteresis"):
+        g = cpu[cpu.stage == stage]
+        assert len(g) == 4 * 2 and not g.duplicated(["frame", "repeat"]).any(), stage
+    # prediction from the second observed frame on
+    assert sorted(cpu[cpu.stage == "predict"].frame.unique()) == [1, 2, 3]
+    # total = detect + predict, frame by frame
+    piv = cpu.pivot_table(index=["frame", "repeat"], columns="stage", values="ms")
+    np.testing.assert_allclose(piv["total"], piv["detect"] + piv["predict"].fillna(0.0), rtol=1e-6)
+    # the pipeline's stages fit inside the detect call
+    inner = piv[["prepare", "edges", "circles", "triangulate"]].sum(axis=1)
+    assert (inner <= piv["detect"] * 1.0001).all()
+
+
+def test_summary_ratios_realtime_files(bench_out):
+    out, output = bench_out
+    s = pd.read_csv(out / "summary.csv")
+    assert list(s.columns) == B.SUMMARY_COLUMNS
+    assert ((s["min"] <= s["median"]) & (s["median"] <= s["max"]) & (s["min"] <= s["mean"]) & (s["mean"] <= s["max"])).all()
+    r = pd.read_csv(out / "ratios.csv")
+    assert {"edges", "circles", "triangulate", "detect", "canny"} <= set(r.stage)
+    assert (r.median_ratio > 0).all()
+    rt = pd.read_csv(out / "realtime.csv")
+    assert list(rt.fps) == [110.0, 130.0] and (rt.frames == 8).all()
+    rates = pd.read_csv(out / "rates.csv")
+    assert {"fps_mean", "fps_no_miss"} <= set(rates.metric)
+    f = pd.read_csv(out / "frames.csv")
+    assert (f.status == "ok").all()
+    assert "throwcli / OpenCV" in output and "real-time replay" in output
+    import json
+
+    meta = json.loads((out / "machine.json").read_text())
+    for k in ("cpu", "cores", "python", "numpy", "numba", "opencv"):
+        assert k in meta["machine"]
+
+
+def test_plots_are_valid_pngs(bench_out):
+    out, _ = bench_out
+    for name in ("frames_total.png", "frames_background.png", "frames_canny.png", "frames_circles.png", "stages_by_backend.png"):
+        assert_valid_png(out / name)
+
+
+def test_summarise_and_ratios_known_numbers():
+    rows = []
+    for rep in range(2):
+        for fr, v in enumerate([1.0, 2.0, 3.0, 4.0]):
+            rows.append(("f", fr, rep, "edges", "cpu", v))
+            rows.append(("f", fr, rep, "edges", "opencv", 2 * v))
+    t = pd.DataFrame(rows, columns=B.TIMING_COLUMNS)
+    s = B.summarise(t)
+    c = s[s.backend == "cpu"].iloc[0]
+    assert (c["n"], c["min"], c["mean"], c["median"], c["max"]) == (8, 1.0, 2.5, 2.5, 4.0)
+    assert c["p99"] == pytest.approx(np.percentile([1, 2, 3, 4] * 2, 99))
+    r = B.ratios(s)
+    assert r.iloc[0].median_ratio == pytest.approx(0.5) and r.iloc[0].max_ratio == pytest.approx(0.5)
+    pf = B.per_frame(t, "edges")
+    assert len(pf) == 8 and (pf["min"] == pf["max"]).all()
+    seqs = B.latency_sequences(t, "cpu", "edges")
+    assert len(seqs) == 2 and list(seqs[0]) == [1.0, 2.0, 3.0, 4.0]
+
+
+def test_dummy_trajectories_are_ballistic():
+    pos, L = B.dummy_trajectories(5, 92, 110.0, seed=1)
+    assert pos.shape == (5, 92, 3) and (L == 92).all() and np.isfinite(pos).all()
+    acc = np.diff(pos, 2, axis=1) * 110.0**2
+    np.testing.assert_allclose(acc[..., 2], -9.81, atol=1e-6)
+    np.testing.assert_allclose(acc[..., :2], 0.0, atol=1e-6)
+    assert (pos[:, -1, 0] < pos[:, 0, 0]).all()  # towards the robot (-x)
+    pos2, L2 = B.dummy_trajectories(3, 92, 110.0, seed=1, lengths=[55, 70, 95])
+    assert pos2.shape == (3, 95, 3) and list(L2) == [55, 70, 95]
+    assert np.isnan(pos2[0, 55:]).all() and np.isfinite(pos2[0, :55]).all()
+
+
+def test_hysteresis_worst_case_map_fills_the_image():
+    from throwcli.stages.canny import hysteresis
+
+    m = B.hysteresis_worst_map(40, 30)
+    assert m[0, 0] == 2 and (m.ravel()[1:] == 1).all()
+    assert (hysteresis(m) == 255).all()
+
+
+def test_sweep_db_size_small():
+    so = B.SweepOptions(repeat=1, stride=40, db_sizes=(1, 5))
+    df = B.sweep_db_size(so)
+    assert list(df.columns) == B.SWEEP_COLUMNS
+    assert set(df.x) == {1.0, 5.0} and set(df.variant) == {"positions", "deltas"}
+    assert sorted(df.frame.unique()) == [5, 45, 85]
+    assert np.isfinite(df.ms).all() and (df.ms >= 0).all()
+    s = B.sweep_summary(df)
+    assert len(s) == 4 and (s["n"] == 3).all()
+
+
+def test_usage_errors_exit_2(tmp_path):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conftest import write_tiny_flight
+
+    from throwcli.backends import cuda_available
+
+    flight = write_tiny_flight(tmp_path / "tiny", n_frames=2)
+    r = CliRunner()
+    for args in (["--repeat", "0"], ["--sweep", "bogus"], ["--fps", "-3"], ["--backend", "tpu"], ["--min-observed", "1"]):
+        res = r.invoke(app, ["bench", str(flight), "--out", str(tmp_path / "o"), *args])
+        assert res.exit_code == 2, (args, res.output)
+    if not cuda_available():
+        res = r.invoke(app, ["bench", str(flight), "--backend", "cuda", "--out", str(tmp_path / "o")])
+        assert res.exit_code == 2 and "cuda" in res.output.lower()
+    res = r.invoke(app, ["bench", str(tmp_path / "missing")])
+    assert res.exit_code == 3

@@ -1,0 +1,409 @@
+"""The CUDA backend against the CPU backend, in Numba's CUDA simulator or on a real GPU.
+
+Why a subprocess: ``NUMBA_ENABLE_CUDASIM`` is read once, when ``numba.cuda`` is first
+imported, and whether the simulator is wanted depends on whether a GPU is usable, which
+is itself a ``numba.cuda`` question. Running the comparisons in a child interpreter lets
+this module (1) probe ``numba.cuda.is_available()`` in a clean child without the
+simulator, (2) start the real child with the simulator forced only when that probe says
+no GPU, and (3) leave the pytest process itself untouched (no other test can have
+imported ``numba.cuda`` first, and nothing here imports it in-process). All checks run in
+one child (one numba import and compilation), each reported as its own test.
+
+``THROWCLI_CUDA_TEST_MODE``: ``auto`` (default, as above), ``sim`` (always simulate) or
+``gpu`` (require a real GPU; scripts/gpu_check.sh uses it). Inputs are tiny (the simulator
+runs every CUDA thread as a Python thread).
+
+Run the child by hand: ``NUMBA_ENABLE_CUDASIM=1 python tests/test_cuda_sim.py --run``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import traceback
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.cudasim
+
+HERE = Path(__file__).resolve()
+REPO = HERE.parents[1]
+CHECKS = ("rng_and_geometry", "background", "canny", "canny_batch", "hough", "ransac", "ransac_statuses",
+          "knn", "detector")
+_MARK = "CUDA-CHECK-RESULTS "
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("NUMBA_NUM_THREADS", "2")
+    return env
+
+
+def _child_env() -> dict:
+    env = _env()
+    mode = env.get("THROWCLI_CUDA_TEST_MODE", "auto").strip().lower()
+    forced = env.get("NUMBA_ENABLE_CUDASIM", "").strip() not in ("", "0")
+    if mode == "sim" or (mode == "auto" and forced):
+        env["NUMBA_ENABLE_CUDASIM"] = "1"
+        return env
+    env.pop("NUMBA_ENABLE_CUDASIM", None)
+    if mode == "gpu":
+        return env
+    probe = subprocess.run(
+        [sys.executable, "-c", "from numba import cuda; print(int(bool(cuda.is_available())))"],
+        env=env, capture_output=True, text=True, timeout=120,
+    )
+    if probe.stdout.strip().endswith("1"):
+        return env
+    env["NUMBA_ENABLE_CUDASIM"] = "1"
+    return env
+
+
+@pytest.fixture(scope="module")
+def results() -> dict:
+    proc = subprocess.run(
+        [sys.executable, "-W", "ignore::RuntimeWarning", str(HERE), "--run"],
+        env=_child_env(), capture_output=True, text=True, timeout=900, cwd=str(REPO),
+    )
+    for line in proc.stdout.splitlines():
+        if line.startswith(_MARK):
+            return json.loads(line[len(_MARK):])
+    pytest.fail(f"the CUDA check process failed (rc {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}")
+
+
+@pytest.mark.parametrize("name", CHECKS)
+def test_cuda_equals_cpu(results, name):
+    r = results["checks"][name]
+    assert r["ok"], f"[{'simulator' if results['sim'] else 'GPU'}] {r['msg']}"
+
+
+def test_mode_is_as_requested(results):
+    mode = os.environ.get("THROWCLI_CUDA_TEST_MODE", "auto").strip().lower()
+    if mode == "gpu":
+        assert not results["sim"], "THROWCLI_CUDA_TEST_MODE=gpu but the checks ran in the simulator"
+    if mode == "sim":
+        assert results["sim"]
+    assert set(results["checks"]) == set(CHECKS)
+
+
+# =========================================================================================
+# the child: everything below runs only with --run
+# =========================================================================================
+def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
+    import types as _t
+
+    import numpy as np
+    from numba import cuda as _cuda_module
+
+    from throwcli.errors import UsageError
+    from throwcli.stages import cuda_common as _cc
+
+    # kernels read these as module globals (the simulator swaps the global `cuda` per launch)
+    globals()["cuda"] = _cuda_module
+    globals()["cc"] = _cc
+
+    rng = np.random.default_rng(7)
+
+    def eq(a, b, what):
+        a = np.asarray(a)
+        b = np.asarray(b)
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), f"{what}: CPU {a!r} != CUDA {b!r}"
+
+    def disc_image(h, w, cx, cy, r, base=40, amp=150, noise=25, bg=None, off=(0, 0)):
+        yy, xx = np.mgrid[:h, :w]
+        img = base + amp * (((xx - cx) ** 2 + (yy - cy) ** 2) < r * r) + rng.integers(0, noise + 1, (h, w))
+        if bg is not None:
+            img = img + bg[off[1]: off[1] + h, off[0]: off[0] + w]
+        return np.clip(img, 0, 255).astype(np.uint8)
+
+    # ---------------------------------------------------------------------------------
+    def rng_and_geometry():
+        from throwcli.stages.circle_draw import count_circle_hits
+        from throwcli.stages.ransac import circumcircle
+        from throwcli.stages.rng import random_index, seed_to_u64, stream_key
+
+        @cuda.jit
+        def k_idx(keys, n, out):
+            i = cuda.grid(1)
+            if i < out.shape[0]:
+                out[i] = cc.random_index_d(keys[i % keys.shape[0]], i // keys.shape[0], n)
+
+        keys = np.array([stream_key(seed_to_u64(s), np.uint64(st)) for s, st in ((0, 0), (12345, 1), (-7, 0))],
+                        np.uint64)
+        out = np.zeros(96, np.int64)
+        k_idx[3, 32](keys, 1000, out)
+        ref = np.array([random_index(keys[i % 3], i // 3, 1000) for i in range(96)])
+        eq(ref, out, "random_index")
+
+        @cuda.jit
+        def k_hits(circ, method, mask, out, cir):
+            i = cuda.grid(1)
+            if i < circ.shape[0]:
+                out[i] = cc.count_circle_hits_d(circ[i, 0], circ[i, 1], circ[i, 2], method, mask, 0)
+                x, y, r, ok = cc.circumcircle_r_d(circ[i, 3], circ[i, 4], circ[i, 5], circ[i, 6], circ[i, 7], circ[i, 8])
+                cir[i, 0] = x
+                cir[i, 1] = y
+                cir[i, 2] = r
+
+        mask = (rng.random((1, 30, 30)) < 0.5).astype(np.uint8)
+        circ = np.zeros((40, 9))
+        circ[:, 0:2] = rng.uniform(-3, 33, (40, 2))
+        circ[:, 2] = rng.uniform(0.5, 20, 40)
+        circ[:, 3:9] = rng.integers(0, 30, (40, 6))
+        for method in (0, 1):
+            hits = np.zeros(40, np.int64)
+            cir = np.zeros((40, 3))
+            k_hits[2, 32](circ, method, mask, hits, cir)
+            eq([count_circle_hits(c[0], c[1], c[2], method, mask[0], np.uint8(1)) for c in circ], hits,
+               f"count_circle_hits method {method}")
+            ref = np.array([circumcircle(*c[3:9])[:3] for c in circ])
+            eq(ref, cir, "circumcircle")
+
+    # ---------------------------------------------------------------------------------
+    def background():
+        from throwcli.stages import background as B
+        from throwcli.stages import background_cuda as G
+
+        bg = rng.integers(0, 256, (30, 40)).astype(np.uint8)
+        sub = rng.integers(0, 256, (12, 15)).astype(np.uint8)
+        for xo, yo in ((0, 0), (25, 18), (7, 3)):
+            eq(B.subtract_background(sub, bg, xo, yo), G.subtract_background(sub, bg, xo, yo), f"offset {xo},{yo}")
+        for bad in ((26, 0), (-1, 0), (0, 19)):
+            for mod in (B, G):
+                try:
+                    mod.subtract_background(sub, bg, *bad)
+                except ValueError:
+                    continue
+                raise AssertionError(f"{mod.__name__} accepted offsets {bad}")
+
+    # ---------------------------------------------------------------------------------
+    def canny():
+        from throwcli.stages import canny as C
+        from throwcli.stages import canny_cuda as G
+
+        h, w = 18, 20
+        bgl = rng.integers(0, 50, (34, 40)).astype(np.uint8)
+        bgr = rng.integers(0, 50, (34, 40)).astype(np.uint8)
+        offs = np.array([[4, 6], [11, 2]])
+        subs = np.stack([disc_image(h, w, 9.3, 8.6, 5.2, bg=bgl, off=offs[0]),
+                         disc_image(h, w, 10.1, 8.8, 4.7, bg=bgr, off=offs[1])])
+        wc = C.CannyWorkspace(h, w, 2)
+        wg = G.CudaCannyWorkspace(h, w, 2)
+        for auto, bgs in ((False, (bgl, bgr)), (True, (bgl, bgr)), (True, None)):
+            if True:
+                a = C.edges_pair(subs, bgs, offs, [20.0, 25.0], [45.0, 60.0], auto, wc)
+                b = G.edges_pair(subs, bgs, offs, [20.0, 25.0], [45.0, 60.0], auto, wg)
+                tag = f"edges_pair auto={auto} bg={bgs is not None}"
+                eq(a[0], b[0], tag + " edges")
+                eq(a[2], b[2], tag + " n_points")
+                for k in range(2):
+                    eq(a[1][k, : a[2][k]], b[1][k, : b[2][k]], tag + f" points[{k}]")
+                eq(wc.used[:2], wg.h_used[:2], tag + " thresholds")
+                assert a[2].min() > 0, tag + ": no edges (test image too weak)"
+        # single image, and a constant image (degenerate: no edges, floor thresholds)
+        img = subs[0][:12, :14]
+        for auto in (True,):
+            a = C.canny(img, 15, 40, auto=auto)
+            b = G.canny(img, 15, 40, auto=auto)
+            eq(a.edges, b.edges, f"canny auto={auto}")
+            eq(a.points, b.points, f"canny points auto={auto}")
+            eq([a.low, a.high], [b.low, b.high], f"canny thresholds auto={auto}")
+        flat = np.full((9, 11), 77, np.uint8)
+        a = C.canny(flat, auto=True)
+        b = G.canny(flat, auto=True)
+        eq(a.edges, b.edges, "constant image")
+        eq([a.low, a.high], [b.low, b.high], "constant image thresholds")
+        assert b.points.shape == (0, 2)
+
+    def canny_batch():
+        from throwcli.stages import canny as C
+        from throwcli.stages import canny_cuda as G
+
+        h, w, B = 14, 16, 2
+        bgl = rng.integers(0, 40, (24, 30)).astype(np.uint8)
+        bgr = rng.integers(0, 40, (24, 30)).astype(np.uint8)
+        offs = rng.integers(0, 8, (B, 2, 2))
+        subs = np.stack([np.stack([disc_image(h, w, 7 + b, 6.5, 4.1, bg=bgl, off=offs[b, 0]),
+                                   disc_image(h, w, 8 - b, 7.2, 3.8, bg=bgr, off=offs[b, 1])]) for b in range(B)])
+        lows = np.full((B, 2), 20.0)
+        highs = np.full((B, 2), 50.0)
+        edges, points, npts, used = G.edges_batch(subs, (bgl, bgr), offs, lows, highs, True)
+        wc = C.CannyWorkspace(h, w, 2)
+        for b in range(B):
+            e, p, n = C.edges_pair(subs[b], (bgl, bgr), offs[b], lows[b], highs[b], True, wc)
+            eq(e, edges[b], f"batch frame {b} edges")
+            eq(n, npts[b], f"batch frame {b} counts")
+            for k in range(2):
+                eq(p[k, : n[k]], points[b][k], f"batch frame {b} points {k}")
+            eq(wc.used[:2], used[b], f"batch frame {b} thresholds")
+
+    # ---------------------------------------------------------------------------------
+    def hough():
+        from throwcli.stages import canny as C
+        from throwcli.stages import hough as H
+        from throwcli.stages import hough_cuda as G
+
+        h = w = 16
+        e = C.canny(disc_image(h, w, 7.4, 8.2, 4.4, noise=10), 20, 50).edges
+        for st in H.STRATEGIES:
+            eq(H.hough_votes(e, 4, 5, strategy=st), G.hough_votes(e, 4, 5, strategy=st), f"votes {st}")
+        eq(H.hough_votes(e, 4, 4, draw="trig"), G.hough_votes(e, 4, 4, draw="trig"), "votes trig")
+        for st, ms in (("edge-queue", "global"), ("straightforward", "shared"), ("inverse", "shared")):
+            a = H.hough_circle(e, 4, 5, strategy=st)
+            b = G.hough_circle(e, 4, 5, strategy=st, max_search=ms)
+            assert a == b, f"hough_circle {st}/{ms}: CPU {a} != CUDA {b}"
+            assert a.ok
+        # ties: a symmetric pattern with several equal maxima -> the first in C order
+        tie = np.zeros((h, w), np.uint8)
+        tie[4, 4] = tie[4, 11] = tie[11, 4] = tie[11, 11] = 255
+        for ms in G.MAX_SEARCHES:
+            a = H.hough_circle(tie, 3, 4, refine=False)
+            b = G.hough_circle(tie, 3, 4, refine=False, max_search=ms)
+            assert a == b, f"tie-break {ms}: CPU {a} != CUDA {b}"
+        empty = np.zeros((h, w), np.uint8)
+        two = empty.copy()
+        two[3, 3] = two[9, 9] = 255
+        for name, img, lo, hi in (("empty", empty, 4, 5), ("two points", two, 4, 5), ("window", e, 0.5, 0.8),
+                                  ("too large", e, 9, 12)):
+            a = H.hough_circle(img, lo, hi)
+            b = G.hough_circle(img, lo, hi)
+            assert a.status == b.status and not b.ok, f"{name}: CPU {a.status} != CUDA {b.status}"
+
+    # ---------------------------------------------------------------------------------
+    def ransac():
+        from throwcli.stages import canny as C
+        from throwcli.stages import ransac as R
+        from throwcli.stages import ransac_cuda as G
+
+        h, w = 22, 24
+        r0 = C.canny(disc_image(h, w, 11.6, 10.3, 6.3), 20, 50)
+        r1 = C.canny(disc_image(h, w, 12.2, 11.1, 5.8), 20, 50)
+        wc = R.RansacWorkspace((h, w), 40, 1)
+        wg = G.CudaRansacWorkspace((h, w), 40, 1)
+        for draw in ("pythagoras", "trig"):
+            for tol in (0.0, 1.0):
+                a = R.ransac_circle(r0.points, r0.edges, 4, 9, trials=40, seed=11, draw=draw, inlier_tol=tol, workspace=wc)
+                b = G.ransac_circle(r0.points, r0.edges, 4, 9, trials=40, seed=11, draw=draw, inlier_tol=tol, workspace=wg)
+                assert a == b and a.ok, f"ransac {draw} tol={tol}: CPU {a} != CUDA {b}"
+                eq(wc.scores[:40], wg.d_scores.copy_to_host()[0, :40], f"trial scores {draw} tol={tol}")
+        n = max(r0.points.shape[0], r1.points.shape[0])
+        pts = np.zeros((2, n, 2), np.int32)
+        pts[0, : len(r0.points)] = r0.points
+        pts[1, : len(r1.points)] = r1.points
+        npts = [len(r0.points), len(r1.points)]
+        edges = np.stack([r0.edges, r1.edges])
+        a = R.ransac_pair(pts, npts, edges, [4, 4], [9, 9], trials=48, seed=5)
+        b = G.ransac_pair(pts, npts, edges, [4, 4], [9, 9], trials=48, seed=5)
+        eq(a, b, "ransac_pair")
+        x = G.ransac_circle(r0.points, r0.edges, 4, 9, trials=64, seed=1, rng="xoroshiro")
+        assert x.ok and abs(x.x - 11.6) < 1.0 and abs(x.y - 10.3) < 1.0, f"xoroshiro: {x}"
+
+    def ransac_statuses():
+        from throwcli.stages import ransac as R
+        from throwcli.stages import ransac_cuda as G
+
+        e = np.zeros((16, 16), np.uint8)
+        line = np.stack([np.arange(2, 14), np.full(12, 7)], axis=1).astype(np.int32)
+        cases = (("no edges", np.zeros((0, 2), np.int32), 3, 6), ("too few", line[:2], 3, 6),
+                 ("bad window", line, 0.5, 6), ("window too large", line, 9, 12), ("collinear", line, 3, 6))
+        for name, p, lo, hi in cases:
+            a = R.ransac_circle(p, e, lo, hi, trials=16)
+            b = G.ransac_circle(p, e, lo, hi, trials=16)
+            assert a.status == b.status and not b.ok, f"{name}: CPU {a.status} != CUDA {b.status}"
+
+    # ---------------------------------------------------------------------------------
+    def knn():
+        from throwcli.io.database import ReferenceDB
+        from throwcli.stages import knn as K
+        from throwcli.stages import knn_cuda as G
+
+        T, L = 6, 12
+        lens = rng.integers(5, L + 1, T)
+        pos = np.full((T, L, 3), np.nan)
+        for t in range(T):
+            tt = np.arange(lens[t]) * 0.01
+            pos[t, : lens[t]] = np.stack([1 + 0.3 * t + 3 * tt, 0.1 * t + tt, 1 + 4 * tt - 4.9 * tt ** 2], 1)
+            pos[t, : lens[t]] += rng.normal(0, 0.002, (lens[t], 3))
+        # an exact duplicate: equal distances must be broken by trajectory position
+        pos[5] = pos[1]
+        lens[5] = lens[1]
+        db = ReferenceDB([f"t{i}" for i in range(T)], pos, lens)
+        obs = pos[1, 1:6] + 0.0005
+        obs_nan = obs.copy()
+        obs_nan[2] = np.nan
+        for o in (obs, obs_nan):
+            for mode in K.MODES:
+                for ex, pct in ((None, 20.0), ([1], 0.0), (None, 60.0)):
+                    a = K.knn_match(o, db, k=3, mode=mode, exclude=ex, out_of_range_pct=pct)
+                    b = G.knn_match(o, db, k=3, mode=mode, exclude=ex, out_of_range_pct=pct)
+                    tag = f"knn {mode} exclude={ex} pct={pct} nan={bool(np.isnan(o).any())}"
+                    eq(a.traj, b.traj, tag + " trajectories")
+                    eq(a.shift, b.shift, tag + " shifts")
+                    eq(a.n_compared, b.n_compared, tag + " n_compared")
+                    assert np.allclose(a.distance, b.distance, rtol=0, atol=1e-6), f"{tag}: {a.distance} vs {b.distance}"
+                    assert a.ids == b.ids
+        for bad, exc in (((obs, db), {"k": 7}), ((np.full((4, 3), np.nan), db), {"k": 1})):
+            errs = []
+            for mod in (K, G):
+                try:
+                    mod.knn_match(*bad, **exc)
+                    errs.append(None)
+                except (UsageError, ValueError) as err:
+                    errs.append(type(err))
+            assert errs[0] is not None and errs[0] == errs[1], f"degenerate k-NN: {errs}"
+
+    # ---------------------------------------------------------------------------------
+    def detector():
+        from throwcli.config import DetectParams
+        from throwcli.detect_cuda import CudaImpl
+        from throwcli.detect_impl import CpuImpl
+
+        h, w = 16, 18
+        bgl = rng.integers(0, 50, (30, 36)).astype(np.uint8)
+        bgr = rng.integers(0, 50, (30, 36)).astype(np.uint8)
+        L = disc_image(h, w, 8.2, 7.7, 4.6, base=0, noise=6, bg=bgl, off=(5, 7))
+        R = disc_image(h, w, 9.1, 7.2, 4.3, base=0, noise=6, bg=bgr, off=(9, 3))
+        ann = np.array([[8.0, 8.0, 2.0, 7.0], [9.0, 7.0, 2.0, 7.0]])
+        for kind, th, win, mode, gates in (("ransac", (20.0, 50.0), ((3, 7), (3, 7)), "gate", None),
+                                           ("hough", (20.0, 50.0), ((4, 5), (4, 5)), "subtract", None),
+                                           ("ransac", None, ((3, 7), (3, 7)), "subtract-gate", ann)):
+            p = DetectParams(detector=kind, trials=48)
+            if hasattr(p, "background_mode"):
+                p.background_mode = mode
+            det = _t.SimpleNamespace(params=p, backgrounds=(bgl, bgr), current_frame=3)
+            cpu = CpuImpl(det, (h, w))
+            gpu = CudaImpl(det, (h, w))
+            a = cpu.circles(L, R, (5, 7), (9, 3), th, win, gates, None)
+            b = gpu.circles(L, R, (5, 7), (9, 3), th, win, gates, {})
+            assert a == b, f"{kind}: CPU {a} != CUDA {b}"
+            assert a[0][0].ok and a[0][1].ok, f"{kind}: detection failed on the test pair: {a}"
+            for k in range(2):
+                eq(cpu.last_edges()[k], gpu.last_edges()[k], f"{kind} last_edges[{k}]")
+            if kind == "ransac" and hasattr(cpu, "candidates"):
+                ca, cb = cpu.candidates(4), gpu.candidates(4)
+                assert (ca is None) == (cb is None), f"candidates: CPU {ca} vs CUDA {cb}"
+                for k in range(len(ca or ())):
+                    eq(ca[k], cb[k], f"{kind} candidates[{k}]")
+
+    out = {"sim": _cc.SIM, "checks": {}}
+    import time
+
+    checks = locals()
+    for name in CHECKS:
+        t0 = time.perf_counter()
+        try:
+            checks[name]()
+            out["checks"][name] = {"ok": True, "msg": ""}
+        except Exception as exc:  # report every failure, not just the first
+            out["checks"][name] = {"ok": False, "msg": f"{exc!r}\n{traceback.format_exc()[-2500:]}"}
+        out["checks"][name]["s"] = round(time.perf_counter() - t0, 2)
+    return out
+
+
+if __name__ == "__main__" and len(sys.argv) > 1 and sys.argv[1] == "--run":
+    res = _run_checks()
+    print(_MARK + json.dumps(res))

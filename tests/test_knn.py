@@ -1,0 +1,110 @@
+"""k-NN matcher (thesis 3.9) against the brute-force reference in tests/naive_knn.py."""
+
+import numba
+import numpy as np
+import pytest
+
+from naive_knn import naive_knn
+from throwcli.errors import UsageError
+from throwcli.io.database import database_from_arrays
+from throwcli.stages.knn import knn_match
+
+
+def _random_db(rng, n_traj=25):
+    return [np.cumsum(rng.normal(size=(int(rng.integers(4, 30)), 3)), axis=0) for _ in range(n_traj)]
+
+
+def _queries(rng, trajs):
+    out = []
+    for trial in range(12):
+        n = int(rng.integers(2, 25))
+        if trial % 2:
+            src = trajs[trial % len(trajs)]
+            start = int(rng.integers(0, max(1, len(src) - 3)))
+            obs = src[start:start + n] + rng.normal(scale=0.3, size=src[start:start + n].shape)
+        else:
+            obs = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+        if trial % 3 == 0 and len(obs) > 4:
+            obs = obs.copy()
+            obs[2] = np.nan  # a failed frame
+        out.append(obs)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["positions", "deltas"])
+@pytest.mark.parametrize("pct", [0.0, 20.0])
+def test_matches_naive(mode, pct):
+    rng = np.random.default_rng(1 if mode == "positions" else 2)
+    trajs = _random_db(rng)
+    db = database_from_arrays(trajs)
+    for obs in _queries(rng, trajs):
+        got = knn_match(obs, db, k=3, mode=mode, out_of_range_pct=pct)
+        ref = naive_knn(obs, trajs, 3, mode, pct)
+        assert len(got) == len(ref)
+        for r, (t, s, d, nc) in enumerate(ref):
+            assert got.traj[r] == t and got.shift[r] == s and got.n_compared[r] == nc
+            assert got.distance[r] == pytest.approx(d, rel=1e-12, abs=1e-14)
+
+
+def test_exclude_matches_naive():
+    rng = np.random.default_rng(5)
+    trajs = _random_db(rng, 15)
+    db = database_from_arrays(trajs)
+    obs = trajs[4][3:15]
+    got = knn_match(obs, db, k=2, mode="positions", out_of_range_pct=20.0, exclude=4)
+    ref = naive_knn(obs, trajs, 2, "positions", 20.0, exclude=(4,))
+    assert [(int(a), int(b)) for a, b in zip(got.traj, got.shift)] == [(t, s) for t, s, _, _ in ref]
+    assert 4 not in got.traj
+
+
+@pytest.mark.parametrize("mode", ["positions", "deltas"])
+def test_same_at_one_and_two_threads(mode):
+    rng = np.random.default_rng(3)
+    trajs = _random_db(rng, 60)
+    db = database_from_arrays(trajs)
+    obs = trajs[7][2:20] + rng.normal(scale=0.1, size=trajs[7][2:20].shape)
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        a = knn_match(obs, db, k=5, mode=mode)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        b = knn_match(obs, db, k=5, mode=mode)
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(a.traj, b.traj) and np.array_equal(a.shift, b.shift)
+    assert np.array_equal(a.distance, b.distance)
+
+
+@pytest.mark.parametrize("mode", ["positions", "deltas"])
+def test_exact_segment_recovery(mode):
+    rng = np.random.default_rng(4)
+    t = np.arange(80) / 110.0
+    trajs = []
+    for _ in range(30):
+        p0, v0 = rng.uniform(-1, 1, 3), rng.uniform(2, 5, 3)
+        trajs.append(p0 + v0 * t[:, None] - 0.5 * 9.81 * np.outer(t**2, [0, 0, 1]))
+    db = database_from_arrays(trajs)
+    obs = trajs[11][17:37]
+    m = knn_match(obs, db, k=3, mode=mode, out_of_range_pct=20.0)
+    assert m.traj[0] == 11 and m.shift[0] == 17
+    assert m.distance[0] <= 1e-12
+    assert m.n_compared[0] == (20 if mode == "positions" else 19)
+
+
+def test_negative_shift_out_of_range_start():
+    """An observation that starts 2 frames before its reference: shift -2 is admissible at P_or 20."""
+    t = np.arange(40) / 100.0
+    ref = np.column_stack([t, 2 * t, 1 - t**2])
+    other = ref + np.array([0.5, 0.0, 0.0])
+    db = database_from_arrays([other, ref[2:]])
+    obs = ref[:10]
+    m = knn_match(obs, db, k=1, mode="positions", out_of_range_pct=20.0)
+    assert m.traj[0] == 1 and m.shift[0] == -2 and m.n_compared[0] == 8 and m.distance[0] < 1e-12
+    m0 = knn_match(obs, db, k=1, mode="positions", out_of_range_pct=0.0)
+    assert m0.distance[0] > 1e-3  # no overhang allowed: the exact alignment is out
+
+
+def test_k_too_large_is_usage_error():
+    db = database_from_arrays([np.zeros((5, 3)) + i for i in range(3)])
+    with pytest.raises(UsageError):
+        knn_match(np.zeros((3, 3)), db, k=4)

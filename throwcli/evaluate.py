@@ -1,0 +1,229 @@
+"""Evaluation of the flight prediction: leave-one-out over the database and flights with truth.
+
+Queries
+-------
+- ``loo``: each database trajectory (evenly subsampled to ``max_queries``) is observed for its
+  first n positions and predicted from all the *other* trajectories; its own remaining
+  positions are the truth.
+- ``truth``: each flight's ``truth.csv`` positions as the observation (the ideal detector).
+- ``tracks``: where ``results/<flight>/tracks.csv`` exists (from ``throwcli detect``), the
+  detected positions on the truth's frame grid (NaN where detection failed), scored against
+  the truth.
+
+Metrics (metres)
+----------------
+- ``end``: distance between the predicted and the true position at the query's last frame.
+- ``intercept``: distance between the predicted position at the time the *true* path enters
+  the catch zone and the true entry point; only for queries whose true entry lies after the
+  n-th frame (others are not counted).
+
+For every (method, n, metric): the median and 95th percentile over queries, ``coverage`` =
+answered queries / applicable queries (an answer is a finite predicted position), ``queries``
+= applicable queries.
+
+Methods: k-NN (positions and deltas, k = 1, 3, 5, unweighted and weighted, P_or 0 and 20),
+named ``knn-<mode>-k<k>-<u|w>-or<P>``; deltas with weights fitted to the observed window
+(``knn-deltas-k<k>-fit-or20``, k = 5, 8, 12, see :func:`throwcli.predict.fit_weights`); and the baselines ``poly2``, ``drag``, ``kalman``
+(:mod:`throwcli.baselines`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from throwcli import config
+from throwcli.baselines import BASELINES, baseline_predict
+from throwcli.io.atomic import write_csv
+from throwcli.io.database import ReferenceDB, load_database
+from throwcli.predict import PredictParams, catch_zone_entry, interpolate_path, knn_predict
+
+
+@dataclass(frozen=True)
+class Method:
+    """A predictor: k-NN with ``params`` or a baseline by name."""
+
+    name: str
+    kind: str  # "knn" | "baseline"
+    params: PredictParams | None = None
+
+
+def default_methods() -> dict[str, Method]:
+    out: dict[str, Method] = {}
+    for mode in ("positions", "deltas"):
+        for k in (1, 3, 5):
+            for weighted in (False, True):
+                if k == 1 and weighted:
+                    continue  # identical to unweighted
+                for p in (0.0, 20.0):
+                    name = f"knn-{mode}-k{k}-{'w' if weighted else 'u'}-or{p:g}"
+                    out[name] = Method(name, "knn", PredictParams(k=k, mode=mode, weighted=weighted, out_of_range_pct=p))
+    for k in (5, 8, 12):
+        name = f"knn-deltas-k{k}-fit-or20"
+        out[name] = Method(name, "knn", PredictParams(k=k, mode="deltas", out_of_range_pct=20.0, fit_weights=True))
+    for b in BASELINES:
+        out[b] = Method(b, "baseline")
+    return out
+
+
+@dataclass
+class Query:
+    """One flight to predict: observed and true positions on the same frame grid."""
+
+    source: str
+    name: str
+    observed: np.ndarray  # (N, 3), NaN rows allowed
+    truth: np.ndarray  # (N, 3) finite
+    fps: float
+    exclude: int | None = None
+
+
+@dataclass
+class EvaluationResult:
+    table: pd.DataFrame
+    raw: pd.DataFrame
+    n_loo: int
+    n_flights: int
+    elapsed_s: float
+
+
+def predict_with(method: Method, q: Query, n: int, db: ReferenceDB, centre, radius) -> tuple[float, float]:
+    """(end error, intercept error) for one method on the first n frames of a query."""
+    N = len(q.truth)
+    fps = q.fps
+    obs = q.observed[:n]
+    valid = np.all(np.isfinite(obs), axis=1)
+    if valid.sum() < 2:
+        return np.nan, np.nan
+    a = int(np.flatnonzero(valid)[-1])
+    grid_t = np.arange(N) / fps
+    entry = catch_zone_entry(grid_t, q.truth, centre, radius)
+    try:
+        if method.kind == "knn":
+            params = method.params
+            if params.k > db.n_trajectories - (1 if q.exclude is not None else 0):
+                return np.nan, np.nan
+            idx, pos, _, _ = knn_predict(obs, db, fps, params, end_index=N - 1, exclude=q.exclude)
+        else:
+            idx = np.arange(n, N, dtype=np.int64)
+            ti = np.flatnonzero(valid)
+            pos = baseline_predict(method.name, ti / fps, obs[valid], idx / fps)
+    except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+        return np.nan, np.nan
+    k_end = np.flatnonzero(idx == N - 1)
+    end = float(np.linalg.norm(pos[k_end[0]] - q.truth[N - 1])) if len(k_end) else np.nan
+    icpt = np.nan
+    if entry is not None and entry.t > (n - 1) / fps:
+        path_t = np.concatenate([[a / fps], idx / fps])
+        path_p = np.vstack([obs[a][None], pos])
+        p = interpolate_path(path_t, path_p, [entry.t])[0]
+        icpt = float(np.linalg.norm(p - entry.position))
+    return end, icpt
+
+
+def _flight_queries(folder: Path, fps_default: float | None) -> tuple[list[Query], float]:
+    import tomllib
+
+    from throwcli.errors import InputError
+    from throwcli.io.tracks import load_observation, load_truth
+
+    folder = Path(folder)
+    toml = folder / "flight.toml"
+    if not toml.is_file():
+        raise InputError(folder, "not a flight folder (no flight.toml)")
+    meta = tomllib.loads(toml.read_text())
+    fps = float(meta.get("fps", fps_default or config.PREDICT_DEFAULT_FPS))
+    tpath = folder / "truth.csv"
+    if not tpath.is_file():
+        raise InputError(folder, "no truth.csv to evaluate against")
+    truth = load_truth(tpath)
+    f0, f1 = int(truth.frames[0]), int(truth.frames[-1])
+    if np.any(np.diff(truth.frames) != 1):
+        raise InputError(tpath, "truth frames must be consecutive")
+    queries = [Query("truth", folder.name, truth.positions.copy(), truth.positions, fps)]
+    tracks = Path("results") / folder.name / "tracks.csv"
+    if tracks.is_file():
+        ob = load_observation(tracks, fps)
+        grid = np.full((f1 - f0 + 1, 3), np.nan)
+        inside = (ob.frames >= f0) & (ob.frames <= f1)
+        grid[ob.frames[inside] - f0] = ob.positions[inside]
+        queries.append(Query("tracks", folder.name, grid, truth.positions, fps))
+    return queries, fps
+
+
+def run_evaluation(
+    db_path: str | Path,
+    flights: list[Path],
+    ns: list[int],
+    out: str | Path,
+    max_queries: int = config.EVAL_MAX_QUERIES,
+    fps: float | None = None,
+    centre=config.CATCH_ZONE_CENTRE,
+    radius: float = config.CATCH_ZONE_RADIUS,
+    methods: dict[str, Method] | None = None,
+    plots: bool = False,
+) -> EvaluationResult:
+    """Run the evaluation and write ``evaluation.csv`` (+ ``evaluation_queries.csv``, a PNG)."""
+    t_start = time.perf_counter()
+    methods = methods or default_methods()
+    flight_q: list[Query] = []
+    flight_fps = None
+    for f in flights:
+        qs, ffps = _flight_queries(f, fps)
+        flight_fps = flight_fps or ffps
+        flight_q.extend(qs)
+    db = load_database(db_path, fps=fps or flight_fps)
+    dfps = float(fps or flight_fps or db.fps or config.PREDICT_DEFAULT_FPS)
+    T = db.n_trajectories
+    pick = np.arange(T) if max_queries == 0 or max_queries >= T else np.unique(np.linspace(0, T - 1, max_queries).round().astype(int))
+    queries = [Query("loo", db.ids[i], db.trajectory(i).copy(), db.trajectory(i), dfps, exclude=int(i)) for i in pick]
+    queries += flight_q
+    rows = []
+    for q in queries:
+        for n in ns:
+            if n >= len(q.truth) - 1:
+                continue
+            for m in methods.values():
+                end, icpt = predict_with(m, q, n, db, centre, radius)
+                rows.append((q.source, q.name, m.name, n, end, icpt))
+    raw = pd.DataFrame(rows, columns=["source", "query", "method", "n", "end", "intercept"])
+    # applicable intercept queries: those whose true entry is after frame n
+    app_rows = []
+    for q in queries:
+        entry = catch_zone_entry(np.arange(len(q.truth)) / q.fps, q.truth, centre, radius)
+        for n in ns:
+            app_rows.append((q.source, q.name, n, entry is not None and entry.t > (n - 1) / q.fps))
+    applicable = pd.DataFrame(app_rows, columns=["source", "query", "n", "icpt_ok"])
+    raw = raw.merge(applicable, on=["source", "query", "n"], how="left")
+    table_rows = []
+    for (source, method, n), g in raw.groupby(["source", "method", "n"], sort=True):
+        for metric in ("end", "intercept"):
+            sub = g if metric == "end" else g[g["icpt_ok"]]
+            vals = sub[metric].to_numpy(dtype=float)
+            fin = vals[np.isfinite(vals)]
+            nq = len(vals)
+            table_rows.append(
+                (
+                    method,
+                    int(n),
+                    metric,
+                    float(np.median(fin)) if len(fin) else np.nan,
+                    float(np.percentile(fin, 95)) if len(fin) else np.nan,
+                    len(fin) / nq if nq else np.nan,
+                    source,
+                    nq,
+                )
+            )
+    table = pd.DataFrame(table_rows, columns=["method", "n", "metric", "median", "p95", "coverage", "source", "queries"])
+    out = Path(out)
+    write_csv(table, out / "evaluation.csv")
+    write_csv(raw.drop(columns=["icpt_ok"]), out / "evaluation_queries.csv")
+    if plots:
+        from throwcli.plots_predict import plot_evaluation
+
+        plot_evaluation(table, out / "evaluation.png")
+    return EvaluationResult(table, raw, len(pick), len(flight_q), time.perf_counter() - t_start)

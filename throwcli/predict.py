@@ -1,0 +1,515 @@
+"""Flight prediction from the k best reference trajectories (thesis 2.2.7, 3.9), progressively.
+
+Prediction from matches
+-----------------------
+With the observation's grid indices ``0 .. n-1`` and a match at shift ``s`` (observed index
+``i`` <-> reference index ``i + s``), the future grid index ``f >= n`` maps to reference index
+``f + s``.
+
+- ``positions`` mode: ``y(f) = sum_i w_i r_i(f + s_i)``.
+- ``deltas`` mode (launch-independent): ``y(f) = o_a + sum_i w_i (r_i(f + s_i) - r_i(a + s_i))``
+  with ``a`` the last observed index that has a position.
+
+Weights: the plain average ``w_i = 1/k`` (eq. 2.2.13) or, weighted by resemblance
+(eq. 2.2.14/2.2.15), ``w_i = (1 / (d_i + eps)) / sum_j 1 / (d_j + eps)`` with ``d_i`` the match
+distance and ``eps`` = :data:`throwcli.config.KNN_WEIGHT_EPS_M` (0.1 mm), so that an exact match
+(d = 0) dominates but keeps every weight in (0, 1].
+
+Beyond the end of a reference: each matched reference is extended past its last sample by a
+ballistic-with-drag extrapolation (``a = g - kd |v| v``, kd = :data:`config.DRAG_KD_PER_M`, RK4 at
+the frame step) from its last position and a second-order backward-difference velocity. Every
+future frame therefore gets an answer from all k matches and the average stays continuous
+(coverage 100%). When no reference admits any shift (all too short), the drag baseline fitted
+to the observation is used instead (``fallback``).
+
+Horizon: from frame ``n`` to the last frame of the longest aligned matched reference, the
+input's last frame, and further while the prediction stays above
+:data:`config.PREDICT_Z_FLOOR_M`, at most :data:`config.PREDICT_MAX_HORIZON_S` after the last
+observation (whichever of the last two is first; the first two always hold).
+
+Catching (eq. 2.2.1): ``t_estimate + t_move <= t_flight`` with ``t_estimate`` the time of the
+n-th observed frame plus the measured wall time of that prediction (matching + prediction),
+and ``t_flight`` the time the predicted path first enters the catch zone (a sphere), found on
+the polyline from the last observed position through the predicted positions. If the last
+observed position is already inside the zone, no entry lies ahead (no intercept).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from numba import njit
+
+from throwcli import config
+from throwcli.baselines import drag_predict
+from throwcli.errors import UsageError
+from throwcli.io.database import ReferenceDB
+from throwcli.io.tracks import Observation, Truth
+from throwcli.stages.knn import MODES, Matches, knn_match
+
+
+@dataclass
+class PredictParams:
+    """Options of the prediction (defaults from :mod:`throwcli.config`)."""
+
+    k: int = config.KNN_K
+    mode: str = config.KNN_MODE
+    out_of_range_pct: float = config.KNN_OUT_OF_RANGE_PCT
+    weighted: bool = False
+    min_observed: int = config.MIN_OBSERVED
+    t_move: float = config.T_MOVE_S
+    catch_centre: tuple[float, float, float] = config.CATCH_ZONE_CENTRE
+    catch_radius: float = config.CATCH_ZONE_RADIUS
+    z_floor: float = config.PREDICT_Z_FLOOR_M
+    max_horizon_s: float = config.PREDICT_MAX_HORIZON_S
+    include_compute_time: bool = True
+    #: refine each match's alignment to a fraction of a frame before predicting
+    subframe: bool = True
+    #: weights fitted to the observed window (convex combination), instead of 1/k or 1/(d+eps)
+    fit_weights: bool = False
+
+    def validate(self) -> "PredictParams":
+        if self.mode not in MODES:
+            raise UsageError(f"--mode must be one of {', '.join(MODES)}; got '{self.mode}'")
+        if self.k < 1:
+            raise UsageError(f"--k must be at least 1; got {self.k}")
+        if not 0.0 <= self.out_of_range_pct <= 100.0:
+            raise UsageError(f"--out-of-range must be between 0 and 100; got {self.out_of_range_pct}")
+        if self.min_observed < 2:
+            raise UsageError(f"--min-observed must be at least 2; got {self.min_observed}")
+        if self.t_move < 0:
+            raise UsageError(f"--t-move must be >= 0; got {self.t_move}")
+        if not self.catch_radius > 0:
+            raise UsageError(f"--catch-radius must be positive; got {self.catch_radius}")
+        if len(self.catch_centre) != 3 or not np.all(np.isfinite(self.catch_centre)):
+            raise UsageError("--catch-centre needs three finite numbers X,Y,Z")
+        return self
+
+
+@dataclass
+class Intercept:
+    """Where and when the path enters the catch zone."""
+
+    t: float
+    position: np.ndarray
+
+
+@dataclass
+class Prediction:
+    """One prediction after ``observed`` frames (grid indices ``0 .. observed-1``).
+
+    ``index`` are grid indices of the predicted frames (``frame = frame0 + index``).
+    """
+
+    observed: int
+    index: np.ndarray
+    frames: np.ndarray
+    t: np.ndarray
+    positions: np.ndarray
+    matches: Matches | None
+    fallback: bool = False
+    intercept: Intercept | None = None
+    t_estimate: float = float("nan")
+    compute_s: float = 0.0
+    catchable: bool = False
+
+
+@dataclass
+class ProgressiveResult:
+    """All predictions of a flight, in increasing ``observed``."""
+
+    observation: Observation
+    params: PredictParams
+    predictions: list[Prediction] = field(default_factory=list)
+
+    @property
+    def first_catchable(self) -> Prediction | None:
+        for p in self.predictions:
+            if p.catchable:
+                return p
+        return None
+
+
+def weights_for(distances: np.ndarray, weighted: bool) -> np.ndarray:
+    """k-NN weights: 1/k, or proportional to 1 / (d + eps) and normalised to sum 1."""
+    d = np.asarray(distances, dtype=np.float64)
+    if not weighted:
+        return np.full(len(d), 1.0 / len(d))
+    w = 1.0 / (d + config.KNN_WEIGHT_EPS_M)
+    return w / w.sum()
+
+
+def fit_weights(window_paths: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """Convex weights (w_i >= 0, sum 1; eq. 2.2.15 up to w_i = 0) that make the weighted
+    neighbours reproduce the observed window best in least squares.
+
+    ``window_paths`` (k, n, 3): each neighbour's aligned path over the observed frames (in
+    deltas mode already translated to the last observation); ``observed`` (n, 3), NaN rows
+    ignored. Solved by non-negative least squares with the sum-to-one row weighted heavily.
+    """
+    from scipy.optimize import nnls
+
+    ok = np.all(np.isfinite(observed), axis=1)
+    A = window_paths[:, ok].reshape(window_paths.shape[0], -1).T
+    b = observed[ok].ravel()
+    lam = 10.0 * max(1.0, float(np.abs(b).max()))
+    w, _ = nnls(np.vstack([A, np.full((1, A.shape[1]), lam)]), np.concatenate([b, [lam]]))
+    total = w.sum()
+    return w / total if total > 0 else np.full(len(w), 1.0 / len(w))
+
+
+@njit(cache=True)
+def _extension(db, t, length, n_ext, fps, g, kd):
+    """Ballistic-with-drag continuation of reference t past its end, n_ext frames (thesis 2.2.3)."""
+    out = np.empty((n_ext, 3))
+    L = length
+    p = db[t, L - 1].copy()
+    if L >= 3:
+        v = (3.0 * db[t, L - 1] - 4.0 * db[t, L - 2] + db[t, L - 3]) * (0.5 * fps)
+    else:
+        v = (db[t, L - 1] - db[t, L - 2]) * fps
+    h = 1.0 / fps / 2.0
+    for i in range(n_ext):
+        for _ in range(2):
+            a1 = -kd * np.sqrt(np.sum(v * v)) * v
+            a1[2] -= g
+            v2 = v + 0.5 * h * a1
+            a2 = -kd * np.sqrt(np.sum(v2 * v2)) * v2
+            a2[2] -= g
+            v3 = v + 0.5 * h * a2
+            a3 = -kd * np.sqrt(np.sum(v3 * v3)) * v3
+            a3[2] -= g
+            v4 = v + h * a3
+            a4 = -kd * np.sqrt(np.sum(v4 * v4)) * v4
+            a4[2] -= g
+            p = p + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        out[i] = p
+    return out
+
+
+@njit(cache=True, inline="always")
+def _ref_at(db, t, L, ext, x, c):
+    """Reference position at fractional index x (linear interpolation; ext continues it)."""
+    j = int(np.floor(x))
+    if j < 0:
+        j = 0
+    u = x - j
+    a = db[t, j, c] if j < L else ext[j - L, c]
+    b = db[t, j + 1, c] if j + 1 < L else ext[j + 1 - L, c]
+    return a + u * (b - a)
+
+
+@njit(cache=True)
+def _subframe_distance(q, valid, db, t, L, s, delta, deltas, i0, i1):
+    acc = 0.0
+    n = 0
+    empty = np.zeros((1, 3))
+    for i in range(i0, i1):
+        if valid[i] == 0:
+            continue
+        x = i + s + delta
+        d2 = 0.0
+        for c in range(3):
+            r = _ref_at(db, t, L, empty, x, c)
+            if deltas:
+                r = _ref_at(db, t, L, empty, x + 1.0, c) - r
+            e = q[i, c] - r
+            d2 += e * e
+        acc += np.sqrt(d2)
+        n += 1
+    return acc / n if n > 0 else np.inf
+
+
+@njit(cache=True)
+def _refine_kernel(q, valid, db, lengths, traj, shift, deltas, iters):
+    """Sub-frame alignment of each match: the fractional offset in [-1, 1] around its integer
+    shift that minimises the mean distance (eq. 3.9.5) against the linearly interpolated
+    reference, by golden-section search. Compared: observed elements whose reference index
+    stays inside the reference for every offset in [-1, 1]."""
+    k = traj.shape[0]
+    m = q.shape[0]
+    off = 1 if deltas else 0
+    delta = np.zeros(k)
+    dist = np.full(k, np.inf)
+    gr = (np.sqrt(5.0) - 1.0) / 2.0
+    for r in range(k):
+        t = traj[r]
+        s = shift[r]
+        L = lengths[t]
+        i0 = 1 - s if 1 - s > 0 else 0
+        i1 = L - 1 - off - s
+        if i1 > m:
+            i1 = m
+        cnt = 0
+        for i in range(i0, i1):
+            cnt += valid[i]
+        if cnt == 0:
+            continue
+        a = -1.0
+        b = 1.0
+        c1 = b - gr * (b - a)
+        c2 = a + gr * (b - a)
+        f1 = _subframe_distance(q, valid, db, t, L, s, c1, deltas, i0, i1)
+        f2 = _subframe_distance(q, valid, db, t, L, s, c2, deltas, i0, i1)
+        for _ in range(iters):
+            if f1 <= f2:
+                b = c2
+                c2 = c1
+                f2 = f1
+                c1 = b - gr * (b - a)
+                f1 = _subframe_distance(q, valid, db, t, L, s, c1, deltas, i0, i1)
+            else:
+                a = c1
+                c1 = c2
+                f1 = f2
+                c2 = a + gr * (b - a)
+                f2 = _subframe_distance(q, valid, db, t, L, s, c2, deltas, i0, i1)
+        x = 0.5 * (a + b)
+        fx = _subframe_distance(q, valid, db, t, L, s, x, deltas, i0, i1)
+        f0 = _subframe_distance(q, valid, db, t, L, s, 0.0, deltas, i0, i1)
+        # keep the integer alignment unless the fractional one is really better
+        if fx < f0:
+            delta[r] = x
+            dist[r] = fx
+        else:
+            dist[r] = f0
+    return delta, dist
+
+
+@njit(cache=True)
+def _predict_kernel(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, fps, g, kd):
+    """Weighted k-NN prediction (eq. 2.2.13/2.2.14) for grid indices f_first..f_last."""
+    h = f_last - f_first + 1
+    out = np.zeros((h, 3))
+    for i in range(traj.shape[0]):
+        t = traj[i]
+        s = shift[i] + delta[i]
+        L = lengths[t]
+        j_max = int(np.floor(f_last + s)) + 1
+        n_ext = j_max - L + 2
+        if n_ext < 2:
+            n_ext = 2
+        ext = _extension(db, t, L, n_ext, fps, g, kd)
+        base = np.zeros(3)
+        if deltas:
+            for c in range(3):
+                base[c] = anchor_pos[c] - _ref_at(db, t, L, ext, anchor_idx + s, c)
+        for f in range(f_first, f_last + 1):
+            x = f + s
+            for c in range(3):
+                out[f - f_first, c] += w[i] * (base[c] + _ref_at(db, t, L, ext, x, c))
+    return out
+
+
+def catch_zone_entry(t, positions, centre, radius) -> Intercept | None:
+    """First entry of the polyline ``positions`` (times ``t``) into the sphere (centre, radius).
+
+    Linear interpolation between samples; None when the polyline starts inside the sphere or
+    never enters it.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    tt = np.asarray(t, dtype=np.float64)
+    c = np.asarray(centre, dtype=np.float64)
+    r2 = float(radius) ** 2
+    if len(p) == 0 or np.sum((p[0] - c) ** 2) <= r2:
+        return None
+    a = p[:-1] - c
+    d = p[1:] - p[:-1]
+    A = np.sum(d * d, axis=1)
+    B = 2.0 * np.sum(a * d, axis=1)
+    C = np.sum(a * a, axis=1) - r2
+    disc = B * B - 4.0 * A * C
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = (-B - np.sqrt(np.maximum(disc, 0.0))) / (2.0 * A)
+    hit = (disc >= 0) & (A > 0) & (u >= 0) & (u <= 1)
+    idx = np.flatnonzero(hit)
+    if len(idx) == 0:
+        return None
+    i = int(idx[0])
+    ui = float(u[i])
+    return Intercept(float(tt[i] + ui * (tt[i + 1] - tt[i])), p[i] + ui * d[i])
+
+
+def knn_predict(
+    observed: np.ndarray,
+    db: ReferenceDB,
+    fps: float,
+    params: PredictParams,
+    end_index: int = 0,
+    exclude=None,
+) -> tuple[np.ndarray, np.ndarray, Matches | None, bool]:
+    """Predict the frames after an observation (grid indices ``n, n+1, ...``).
+
+    Parameters
+    ----------
+    observed : ndarray (n, 3)
+        Observed positions on the grid, NaN rows for frames without a position.
+    db : ReferenceDB
+    fps : float
+    params : PredictParams
+    end_index : int
+        The horizon reaches at least this grid index (e.g. the input's last frame).
+    exclude : optional
+        Trajectories to leave out (see :func:`knn_match`).
+
+    Returns
+    -------
+    index : ndarray (h,), int64
+        Predicted grid indices.
+    positions : ndarray (h, 3)
+    matches : Matches or None
+    fallback : bool
+        True when no reference admitted a shift and the drag baseline answered.
+    """
+    obs = np.asarray(observed, dtype=np.float64)
+    n = obs.shape[0]
+    valid = np.all(np.isfinite(obs), axis=1)
+    a = int(np.flatnonzero(valid)[-1])
+    cap = n - 1 + int(np.ceil(params.max_horizon_s * fps))
+    try:
+        m = knn_match(obs, db, params.k, params.mode, params.out_of_range_pct, exclude=exclude)
+    except ValueError:
+        m = None
+    if m is None or len(m) == 0:
+        idx = np.arange(n, max(cap, end_index) + 1, dtype=np.int64)
+        ti = np.flatnonzero(valid)
+        pos = drag_predict(ti / fps, obs[valid], idx / fps)
+        mandatory = end_index
+        fallback = True
+    else:
+        deltas = params.mode == "deltas"
+        dist = m.distance
+        delta = np.zeros(len(m))
+        if params.subframe:
+            q = obs[1:] - obs[:-1] if deltas else obs
+            qv = np.all(np.isfinite(q), axis=1)
+            delta, dref = _refine_kernel(np.where(qv[:, None], q, 0.0), qv.astype(np.uint8), db.positions, db.lengths, m.traj, m.shift, deltas, 40)
+            dist = np.where(np.isfinite(dref), dref, m.distance)
+        ref_end = int(np.max(db.lengths[m.traj] - 1 - m.shift))
+        mandatory = max(ref_end, end_index)
+        f_last = max(mandatory, cap, n)
+        args = (a, obs[a].copy())
+        if params.fit_weights and len(m) > 1:
+            # each neighbour's own path over the observed window and the future (w = e_i)
+            paths = np.stack([
+                _predict_kernel(db.positions, db.lengths, m.traj, m.shift, delta, np.eye(len(m))[i], deltas, *args, 0, f_last, float(fps), config.GRAVITY_M_S2, config.DRAG_KD_PER_M)
+                for i in range(len(m))
+            ])
+            w = fit_weights(paths[:, :n], obs)
+            pos = np.tensordot(w, paths[:, n:], axes=1)
+        else:
+            w = weights_for(dist, params.weighted)
+            pos = _predict_kernel(
+                db.positions, db.lengths, m.traj, m.shift, delta, w, deltas, *args, n, f_last, float(fps), config.GRAVITY_M_S2, config.DRAG_KD_PER_M
+            )
+        idx = np.arange(n, f_last + 1, dtype=np.int64)
+        fallback = False
+    # cut where the prediction falls below the floor, once the mandatory part is done
+    below = np.flatnonzero((idx > mandatory) & (pos[:, 2] < params.z_floor))
+    keep = len(idx) if len(below) == 0 else int(below[0])
+    keep = max(keep, int(np.searchsorted(idx, mandatory, side="right")))
+    return idx[:keep], pos[:keep], m, fallback
+
+
+def predict_progressive(obs: Observation, db: ReferenceDB, params: PredictParams | None = None, progress=None) -> ProgressiveResult:
+    """Predict after every observed count from ``params.min_observed`` to the last frame.
+
+    ``progress`` is an optional callable(done, total).
+    """
+    params = (params or PredictParams()).validate()
+    fps = obs.fps
+    N = len(obs)
+    result = ProgressiveResult(obs, params)
+    valid = obs.valid
+    cnt = np.cumsum(valid)
+    counts = list(range(params.min_observed, N + 1))
+    for j, n in enumerate(counts):
+        if progress is not None:
+            progress(j, len(counts))
+        if cnt[n - 1] < 2:
+            continue
+        t_start = time.perf_counter()
+        idx, pos, m, fb = knn_predict(obs.positions[:n], db, fps, params, end_index=N - 1)
+        compute = time.perf_counter() - t_start
+        t_idx = obs.t[0] + idx / fps
+        a = int(np.flatnonzero(valid[:n])[-1])
+        path_t = np.concatenate([[obs.t[a]], t_idx])
+        path_p = np.vstack([obs.positions[a][None], pos])
+        icpt = catch_zone_entry(path_t, path_p, params.catch_centre, params.catch_radius)
+        t_est = float(obs.t[n - 1]) + (compute if params.include_compute_time else 0.0)
+        catchable = icpt is not None and t_est + params.t_move <= icpt.t
+        result.predictions.append(
+            Prediction(n, idx, obs.frames[0] + idx, t_idx, pos, m, fb, icpt, t_est, compute, catchable)
+        )
+    if progress is not None:
+        progress(len(counts), len(counts))
+    return result
+
+
+def result_tables(result: ProgressiveResult, db: ReferenceDB) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """``predictions.csv``, ``matches.csv`` and ``intercept.csv`` as DataFrames (contract columns)."""
+    pr, mr, ir = [], [], []
+    for p in result.predictions:
+        pr.append(pd.DataFrame({"observed": p.observed, "frame": p.frames, "t": p.t, "x": p.positions[:, 0], "y": p.positions[:, 1], "z": p.positions[:, 2]}))
+        if p.matches is not None:
+            for r in range(len(p.matches)):
+                mr.append((p.observed, r + 1, p.matches.ids[r], int(p.matches.shift[r]), float(p.matches.distance[r])))
+        if p.intercept is not None:
+            ir.append((p.observed, p.intercept.t, *p.intercept.position))
+    pred = pd.concat(pr, ignore_index=True) if pr else pd.DataFrame(columns=["observed", "frame", "t", "x", "y", "z"])
+    match = pd.DataFrame(mr, columns=["observed", "rank", "trajectory", "shift", "distance"])
+    icpt = pd.DataFrame(ir, columns=["observed", "t", "x", "y", "z"])
+    return pred, match, icpt
+
+
+def interpolate_path(t_path, p_path, t_query) -> np.ndarray:
+    """Linear interpolation of a path (t ascending) at t_query; NaN outside its span."""
+    out = np.full((len(np.atleast_1d(t_query)), 3), np.nan)
+    tq = np.atleast_1d(np.asarray(t_query, dtype=np.float64))
+    if len(t_path) == 0:
+        return out
+    inside = (tq >= t_path[0] - 1e-12) & (tq <= t_path[-1] + 1e-12)
+    for c in range(3):
+        out[inside, c] = np.interp(tq[inside], t_path, p_path[:, c])
+    return out
+
+
+def truth_errors(result: ProgressiveResult, truth: Truth) -> pd.DataFrame:
+    """Prediction error against ground truth for every observed count.
+
+    Columns: ``observed, end_error`` (the prediction at the truth's last frame, m),
+    ``intercept_error`` (the predicted position at the time the true path enters the catch
+    zone vs the true entry point, m; NaN when that entry is not in the predicted future),
+    ``mean_error`` (mean over all predicted frames that have truth).
+    """
+    obs = result.observation
+    params = result.params
+    tf = truth.frames
+    tpos = truth.positions
+    t_truth = obs.t[0] + (tf - obs.frames[0]) / obs.fps
+    entry = catch_zone_entry(t_truth, tpos, params.catch_centre, params.catch_radius)
+    rows = []
+    for p in result.predictions:
+        common, ip, it = np.intersect1d(p.frames, tf, return_indices=True)
+        mean_err = float(np.mean(np.linalg.norm(p.positions[ip] - tpos[it], axis=1))) if len(common) else np.nan
+        last = int(tf[-1])
+        k = np.flatnonzero(p.frames == last)
+        end_err = float(np.linalg.norm(p.positions[k[0]] - tpos[-1])) if len(k) else np.nan
+        ie = np.nan
+        if entry is not None and len(p.t) and entry.t > obs.t[p.observed - 1]:
+            path_t = np.concatenate([[obs.t[p.observed - 1]], p.t])
+            path_p = np.vstack([_anchor(obs, p)[None], p.positions])
+            q = interpolate_path(path_t, path_p, [entry.t])[0]
+            ie = float(np.linalg.norm(q - entry.position))
+        rows.append((p.observed, end_err, ie, mean_err))
+    return pd.DataFrame(rows, columns=["observed", "end_error", "intercept_error", "mean_error"])
+
+
+def _anchor(obs: Observation, p: Prediction) -> np.ndarray:
+    """The last observed position (or the first predicted one where that frame failed)."""
+    last = obs.positions[p.observed - 1]
+    return last if np.all(np.isfinite(last)) else p.positions[0]

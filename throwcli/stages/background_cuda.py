@@ -1,0 +1,86 @@
+"""Background subtraction on the GPU (thesis 3.4, eq. 3.4.1): one thread per pixel.
+
+Mirrors :func:`throwcli.stages.background.subtract_background` (same signature, same
+validation, same result): ``max(0, P_I(x, y) - P_BG(x + x_offset, y + y_offset))``,
+negative differences clamped to 0 instead of wrapping. The Canny pipeline of
+:mod:`throwcli.stages.canny_cuda` does the same subtraction while it loads its Gaussian
+tiles (:func:`sub_px`), so the full frames are read once and no subtracted image is stored.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import cuda
+
+from throwcli.stages.background import _as_gray_u8, check_offsets
+from throwcli.stages.cuda_common import grid2, is_device_array
+
+
+@cuda.jit(device=True)
+def sub_px(src, z, r, c, bg, xo, yo):
+    """Thesis eq. 3.4.1 for one pixel of image ``z``, clamped at 0."""
+    d = np.int32(src[z, r, c]) - np.int32(bg[yo + r, xo + c])
+    return d if d > 0 else 0
+
+
+@cuda.jit
+def k_subtract(src, bgl, bgr, offs, out):
+    """One thread per pixel (thesis 3.4); image ``z`` of the grid's z axis uses the left
+    background for even ``z`` and the right one for odd ``z`` (stereo pairs, batches)."""
+    z = cuda.blockIdx.z
+    x, y = cuda.grid(2)
+    if y < src.shape[1] and x < src.shape[2]:
+        if z % 2 == 0:
+            v = sub_px(src, z, y, x, bgl, offs[z, 0], offs[z, 1])
+        else:
+            v = sub_px(src, z, y, x, bgr, offs[z, 0], offs[z, 1])
+        out[z, y, x] = v
+
+
+def subtract_background(sub, background, x_offset, y_offset, out=None) -> np.ndarray:
+    """Subtract the full-frame background from a subimage on the GPU (thesis eq. 3.4.1).
+
+    Parameters
+    ----------
+    sub : (h, w) uint8
+        The subimage ``P_I``.
+    background : (H, W) uint8 or a device array
+        The full camera frame without the ball ``P_BG`` (pass a device array to keep it
+        resident across frames).
+    x_offset, y_offset : int
+        Position of the subimage's top-left pixel in the full frame (column, row).
+    out : (h, w) uint8, optional
+        Host destination; a new array when omitted.
+
+    Returns
+    -------
+    (h, w) uint8
+        Equal to :func:`throwcli.stages.background.subtract_background`.
+
+    Raises
+    ------
+    ValueError
+        When an array is not 2-D uint8, or the offsets place the subimage outside the
+        background.
+    """
+    sub = _as_gray_u8(sub, "sub")
+    if is_device_array(background):
+        if background.ndim != 2 or background.dtype != np.uint8:
+            raise ValueError("background must be a 2-D uint8 array")
+        d_bg = background
+    else:
+        background = _as_gray_u8(background, "background")
+        d_bg = cuda.to_device(background)
+    xo, yo = check_offsets(sub.shape, d_bg.shape, x_offset, y_offset)
+    if out is None:
+        out = np.empty_like(sub)
+    elif out.shape != sub.shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous uint8 array of shape {sub.shape}")
+    h, w = sub.shape
+    d_src = cuda.to_device(sub[np.newaxis])
+    d_out = cuda.device_array((1, h, w), np.uint8)
+    d_off = cuda.to_device(np.array([[xo, yo]], np.int64))
+    grid, block = grid2(h, w, 1)
+    k_subtract[grid, block](d_src, d_bg, d_bg, d_off, d_out)
+    d_out.copy_to_host(out[np.newaxis])
+    return out

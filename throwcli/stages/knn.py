@@ -1,0 +1,395 @@
+"""k-nearest-neighbour matching of an observed flight against the reference database (thesis 3.9).
+
+Alignment and shift
+-------------------
+The observed flight ``o_0 .. o_{n-1}`` is slid over every reference trajectory
+``r_0 .. r_{L-1}``. At shift ``s`` observed index ``i`` is aligned with reference index
+``i + s``; ``s`` may be negative (the observation starts before the reference) and the
+observation's last position sits at reference index ``n - 1 + s``. Observed positions with
+``0 <= i + s < L`` are *compared*; the others are *out of range*. At most
+``floor(P_or / 100 * n_valid)`` may be out of range (``n_valid``: the finite observed
+positions; NaN rows, i.e. frames where detection failed, are ignored entirely). A shift is
+scored by the mean Euclidean distance over its compared positions (eq. 3.9.5), so shifts with
+different overlaps are comparable. The shifts examined are ``-(n - 1) .. L - 1``, the thesis's
+``l_traj - (l_af - 1) + 2 P_or l_af / 100`` alignments (eq. 3.9.8) once the out-of-range rule
+is applied.
+
+Deltas mode (eq. 3.9.11) compares the rates of change ``o_{i+1} - o_i`` with
+``r_{i+1+s} - r_{i+s}``. The same shift convention holds (observed index ``i`` <-> reference
+index ``i + s``). The compared elements are the ``n - 1`` observed deltas: a delta is in range
+when both of its endpoints are (``0 <= i + s`` and ``i + 1 + s < L``), a delta with a NaN
+endpoint is ignored, and at most ``floor(P_or / 100 * m_valid)`` of the ``m_valid`` finite
+deltas may be out of range.
+
+Result
+------
+The k matches are k *distinct* trajectories, each at its own best shift (the smallest
+distance, the smallest shift among equal distances), ordered by (distance, trajectory
+position in the database, shift). Trajectories with no admissible shift (too short for the
+out-of-range allowance) are never matched, so fewer than k matches can come back.
+
+Speed
+-----
+A Numba kernel parallel over trajectories (each ``prange`` iteration writes only its own
+trajectory's slots; the merge is sequential and deterministic). Two exact prunings keep it fast
+without changing the result: (1) by the convexity of the norm, the mean distance of a shift is
+at least the distance between the centroids of the compared observed and reference elements,
+which costs O(1) per shift with prefix sums (deltas telescope: a sum of reference deltas is a
+difference of two positions); (2) a first pass scores each trajectory at its best-bound shift,
+and the k-th smallest of those real distances bounds the final k-th best from above, so
+shifts whose bound or running partial sum exceeds it (or the trajectory's own best so far) are
+abandoned. Both comparisons carry a small slack so that rounding can only make them prune
+less. The centroid bound is used only when every observed element is finite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from throwcli import config
+from throwcli.errors import UsageError
+from throwcli.io.database import ReferenceDB
+
+MODES = ("positions", "deltas")
+
+_REL_SLACK = 1e-9
+_ABS_SLACK = 1e-9  # metres; bounds are compared with this much tolerance
+_NO_EXCLUDE = np.zeros(0, dtype=np.int64)
+_NO_PREFIX = np.zeros((1, 1, 3))
+
+
+@dataclass(frozen=True)
+class Matches:
+    """The k best trajectories for one observation, best first.
+
+    Attributes
+    ----------
+    traj : ndarray (k,), int64
+        Positions of the matched trajectories in the database's first axis.
+    shift : ndarray (k,), int64
+        Observed index ``i`` aligns with reference index ``i + shift``.
+    distance : ndarray (k,), float64
+        Mean Euclidean distance over the compared elements (metres; m/frame for deltas).
+    n_compared : ndarray (k,), int64
+        Number of compared elements.
+    ids : list of str
+        The database ids of ``traj``.
+    mode : str
+        ``positions`` or ``deltas``.
+    """
+
+    traj: np.ndarray
+    shift: np.ndarray
+    distance: np.ndarray
+    n_compared: np.ndarray
+    ids: list
+    mode: str
+
+    def __len__(self) -> int:
+        return int(self.traj.shape[0])
+
+
+@njit(cache=True, inline="always")
+def _ref_elem(db, t, j, c, deltas):
+    if deltas:
+        return db[t, j + 1, c] - db[t, j, c]
+    return db[t, j, c]
+
+
+@njit(cache=True, inline="always")
+def _shift_range(s, m, lr, cnt, max_out):
+    """Compared index range [i0, i1) and count at shift s; n_cmp = 0 when inadmissible."""
+    i0 = -s if s < 0 else 0
+    i1 = lr - s if lr - s < m else m
+    if i1 <= i0:
+        return i0, i1, 0
+    n_cmp = cnt[i1] - cnt[i0]
+    if cnt[m] - n_cmp > max_out:
+        return i0, i1, 0
+    return i0, i1, n_cmp
+
+
+@njit(cache=True, inline="always")
+def _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv_n, deltas):
+    """Squared centroid distance of shift s: a lower bound on its mean distance, squared."""
+    acc = 0.0
+    for c in range(3):
+        if deltas:
+            rsum = db[t, i1 + s, c] - db[t, i0 + s, c]
+        else:
+            rsum = prefix[t, i1 + s, c] - prefix[t, i0 + s, c]
+        diff = q_prefix[i1, c] - q_prefix[i0, c] - rsum
+        acc += diff * diff
+    return acc * inv_n * inv_n
+
+
+@njit(cache=True, inline="always")
+def _lower_bound_split(q_prefix, cnt, db, prefix, t, s, i0, i1, n_cmp, deltas):
+    """A tighter bound for shift s: convexity applied to the two halves of the compared range.
+
+    Only used when every observed element is finite (so the counts are the index spans).
+    """
+    h = (i0 + i1) // 2
+    total = 0.0
+    for part in range(2):
+        a = i0 if part == 0 else h
+        b = h if part == 0 else i1
+        if b <= a:
+            continue
+        acc = 0.0
+        for c in range(3):
+            if deltas:
+                rsum = db[t, b + s, c] - db[t, a + s, c]
+            else:
+                rsum = prefix[t, b + s, c] - prefix[t, a + s, c]
+            diff = q_prefix[b, c] - q_prefix[a, c] - rsum
+            acc += diff * diff
+        total += np.sqrt(acc)
+    return total / n_cmp
+
+
+@njit(cache=True, inline="always")
+def _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr):
+    """Mean distance at shift s (eq. 3.9.5); inf once the partial sum proves it exceeds thr."""
+    limit = thr * n_cmp * (1.0 + _REL_SLACK) + _ABS_SLACK * n_cmp
+    acc = 0.0
+    for i in range(i0, i1):
+        if valid[i]:
+            j = i + s
+            dx = q[i, 0] - _ref_elem(db, t, j, 0, deltas)
+            dy = q[i, 1] - _ref_elem(db, t, j, 1, deltas)
+            dz = q[i, 2] - _ref_elem(db, t, j, 2, deltas)
+            acc += np.sqrt(dx * dx + dy * dy + dz * dz)
+            if acc > limit:
+                return np.inf
+    return acc / n_cmp
+
+
+@njit(cache=True)
+def _prepare(q):
+    """Validity flags, valid-count prefix, NaN-zeroed copy and prefix sums of the observed sequence."""
+    m = q.shape[0]
+    valid = np.zeros(m, dtype=np.uint8)
+    cnt = np.zeros(m + 1, dtype=np.int64)
+    qc = np.zeros((m, 3))
+    qp = np.zeros((m + 1, 3))
+    for i in range(m):
+        ok = np.isfinite(q[i, 0]) and np.isfinite(q[i, 1]) and np.isfinite(q[i, 2])
+        cnt[i + 1] = cnt[i] + (1 if ok else 0)
+        for c in range(3):
+            if ok:
+                qc[i, c] = q[i, c]
+            qp[i + 1, c] = qp[i, c] + qc[i, c]
+        valid[i] = 1 if ok else 0
+    return valid, cnt, qc, qp
+
+
+@njit(cache=True, parallel=True, fastmath=config.FASTMATH)
+def _match_kernel(q, valid, cnt, q_prefix, db, lengths, prefix, excluded, deltas, max_out, k, use_lb):
+    """k-NN search over all trajectories and shifts (thesis 3.9.1 positions, 3.9.2 deltas).
+
+    Returns the k selected trajectory positions (-1 padded) and the per-trajectory best
+    (distance, shift, n_compared); pruned or inadmissible trajectories have distance inf.
+    """
+    n_traj = db.shape[0]
+    m = q.shape[0]
+    off = 1 if deltas else 0
+    active = np.ones(n_traj, dtype=np.uint8)
+    for e in excluded:
+        active[e] = 0
+    inv = np.zeros(m + 1)
+    for i in range(1, m + 1):
+        inv[i] = 1.0 / i
+    # pass 1: per trajectory, the smallest bound over its shifts and the real distance at that
+    # shift; the k-th smallest real distance bounds the final k-th best from above
+    ub = np.full(n_traj, np.inf)
+    lbmin = np.full(n_traj, np.inf)
+    if use_lb:
+        for t in prange(n_traj):
+            if active[t] == 0:
+                continue
+            lr = lengths[t] - off
+            lb_min = np.inf
+            lb_s = 0
+            b0 = 0
+            b1 = 0
+            bn = 0
+            # shifts that keep the whole observation inside the reference: a tight loop
+            for s in range(0, lr - m + 1):
+                lb = 0.0
+                for c in range(3):
+                    if deltas:
+                        rsum = db[t, m + s, c] - db[t, s, c]
+                    else:
+                        rsum = prefix[t, m + s, c] - prefix[t, s, c]
+                    diff = q_prefix[m, c] - rsum
+                    lb += diff * diff
+                if lb < lb_min:
+                    lb_min = lb
+                    lb_s = s
+            if lb_min < np.inf:
+                lb_min *= inv[m] * inv[m]
+                b0 = 0
+                b1 = m
+                bn = m
+            # shifts with part of the observation outside (at most max_out elements)
+            for s in range(-(m - 1), lr):
+                if 0 <= s <= lr - m:
+                    continue
+                i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
+                if n_cmp == 0:
+                    continue
+                lb = _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas)
+                if lb < lb_min or (lb == lb_min and s < lb_s):
+                    lb_min = lb
+                    lb_s = s
+                    b0 = i0
+                    b1 = i1
+                    bn = n_cmp
+            if bn > 0:
+                lbmin[t] = np.sqrt(lb_min)
+                ub[t] = _exact(q, valid, db, t, lb_s, b0, b1, bn, deltas, np.inf)
+    upper = np.inf
+    if use_lb:
+        finite = 0
+        for t in range(n_traj):
+            if ub[t] < np.inf:
+                finite += 1
+        if finite >= k:
+            upper = np.partition(ub, k - 1)[k - 1]
+    up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
+    # pass 2: the exact best shift of every trajectory that can still be among the k best
+    best_d = np.full(n_traj, np.inf)
+    best_s = np.zeros(n_traj, dtype=np.int64)
+    best_n = np.zeros(n_traj, dtype=np.int64)
+    for t in prange(n_traj):
+        if active[t] == 0 or lbmin[t] > up_cut:
+            continue
+        lr = lengths[t] - off
+        bd = np.inf
+        bs = 0
+        bn = 0
+        for s in range(-(m - 1), lr):
+            i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
+            if n_cmp == 0:
+                continue
+            thr = bd if bd < upper else upper
+            if use_lb and thr < np.inf:
+                cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
+                if _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas) > cut * cut:
+                    continue
+                if _lower_bound_split(q_prefix, cnt, db, prefix, t, s, i0, i1, n_cmp, deltas) > cut:
+                    continue
+            d = _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr)
+            if d < bd:
+                bd = d
+                bs = s
+                bn = n_cmp
+        best_d[t] = bd
+        best_s[t] = bs
+        best_n[t] = bn
+    # deterministic merge: (distance, trajectory); one shift per trajectory
+    sel = np.full(k, -1, dtype=np.int64)
+    taken = np.zeros(n_traj, dtype=np.uint8)
+    for r in range(k):
+        bt = -1
+        bdist = np.inf
+        for t in range(n_traj):
+            if taken[t] == 0 and best_d[t] < bdist:
+                bdist = best_d[t]
+                bt = t
+        if bt < 0:
+            break
+        taken[bt] = 1
+        sel[r] = bt
+    return sel, best_d, best_s, best_n
+
+
+def observed_sequence(observed: np.ndarray, mode: str) -> np.ndarray:
+    """The compared sequence: the positions, or their consecutive differences (eq. 3.9.11)."""
+    return observed if mode == "positions" else observed[1:] - observed[:-1]
+
+
+def knn_match(
+    observed,
+    db: ReferenceDB,
+    k: int = config.KNN_K,
+    mode: str = "positions",
+    out_of_range_pct: float = config.KNN_OUT_OF_RANGE_PCT,
+    exclude=None,
+) -> Matches:
+    """Find the k reference trajectories closest to an observed flight (thesis 3.9).
+
+    Parameters
+    ----------
+    observed : array_like, shape (n, 3)
+        Observed world positions on the flight's frame grid, oldest first; NaN rows are frames
+        without a position (ignored).
+    db : ReferenceDB
+        The reference database at the flight's frame rate.
+    k : int
+        Number of neighbours (distinct trajectories).
+    mode : {'positions', 'deltas'}
+        Compare positions (eq. 3.9.5) or rates of change (eq. 3.9.11).
+    out_of_range_pct : float
+        P_or in [0, 100]: the percentage of observed elements allowed outside a reference.
+    exclude : int or array_like of int or bool mask, optional
+        Trajectories to leave out (leave-one-out evaluation).
+
+    Returns
+    -------
+    Matches
+        Best first; see the module docstring for the shift convention.
+
+    Raises
+    ------
+    UsageError
+        k < 1, k larger than the number of (non-excluded) trajectories, a bad mode or P_or.
+    ValueError
+        Observed array of the wrong shape or with fewer than one finite element to compare.
+    """
+    if mode not in MODES:
+        raise UsageError(f"--mode must be one of {', '.join(MODES)}; got '{mode}'")
+    if not (0.0 <= float(out_of_range_pct) <= 100.0):
+        raise UsageError(f"--out-of-range must be between 0 and 100; got {out_of_range_pct}")
+    k = int(k)
+    n_traj = db.n_trajectories
+    if exclude is None:
+        excluded = _NO_EXCLUDE
+    else:
+        ex = np.asarray(exclude)
+        excluded = np.flatnonzero(ex) if ex.dtype == bool else np.unique(ex.astype(np.int64).ravel())
+        if len(excluded) and (excluded.min() < 0 or excluded.max() >= n_traj):
+            raise ValueError("exclude names a trajectory outside the database")
+    n_active = n_traj - len(excluded)
+    if k < 1:
+        raise UsageError(f"--k must be at least 1; got {k}")
+    if k > n_active:
+        raise UsageError(f"--k {k} is larger than the number of reference trajectories ({n_active})")
+    obs = np.asarray(observed, dtype=np.float64)
+    if obs.ndim != 2 or obs.shape[1] != 3:
+        raise ValueError(f"observed must have shape (n, 3); got {obs.shape}")
+    deltas = mode == "deltas"
+    q = np.ascontiguousarray(obs[1:] - obs[:-1] if deltas else obs)
+    valid, cnt, q_clean, q_prefix = _prepare(q)
+    n_valid = int(cnt[-1])
+    if n_valid < 1:
+        raise ValueError(f"nothing to compare: no finite observed {'position' if mode == 'positions' else 'delta'}")
+    use_lb = n_valid == q.shape[0]
+    prefix = db.prefix if (use_lb and not deltas) else _NO_PREFIX
+    max_out = int(np.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
+    sel, best_d, best_s, best_n = _match_kernel(
+        q_clean, valid, cnt, q_prefix, db.positions, db.lengths, prefix, excluded, deltas, max_out, k, use_lb
+    )
+    sel = sel[sel >= 0]
+    return Matches(
+        traj=sel.copy(),
+        shift=best_s[sel].copy(),
+        distance=best_d[sel].copy(),
+        n_compared=best_n[sel].copy(),
+        ids=[db.ids[i] for i in sel],
+        mode=mode,
+    )
