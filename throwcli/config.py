@@ -76,11 +76,13 @@ CROP_RADIUS_FRACTION: float = 0.3
 #: a detection pair is trusted when its triangulation residual is at most this (px) ...
 STEREO_MAX_RESIDUAL_PX: float = 2.5
 #: ... and both radii are within this fraction (+ pad px) of f R / Z at the triangulated depth
-STEREO_RADIUS_TOL: float = 0.25
-STEREO_RADIUS_PAD_PX: float = 1.5
+STEREO_RADIUS_TOL: float = 0.15
+STEREO_RADIUS_PAD_PX: float = 1.0
 #: ... and it lies within this distance (m per frame since the last good one) of the track's
 #: prediction (the ball moves ~5 cm per frame; a good prediction misses by millimetres)
-TRACK_MAX_JUMP_M: float = 0.03
+TRACK_MAX_JUMP_M: float = 0.015
+#: consecutive consistent-but-off-track frames after which the track is started again
+TRACK_RESET_FRAMES: int = 2
 #: distinct candidate circles per image searched when the first pair is not consistent
 ACQUIRE_CANDIDATES: int = 6
 
@@ -100,9 +102,10 @@ KNN_MODE: str = "deltas"
 KNN_OUT_OF_RANGE_PCT: float = 20.0
 MIN_OBSERVED: int = 5
 T_MOVE_S: float = 0.0335  # KUKA LBR 4+ (thesis 2.2.1)
-#: Default catch zone: a sphere in front of the robot base, world metres.
-CATCH_ZONE_CENTRE: tuple[float, float, float] = (0.0, 0.0, 0.8)
-CATCH_ZONE_RADIUS: float = 0.35
+#: Default catch zone: a sphere in front of the robot base, world metres (where the thesis's
+#: throwing device's balls arrive, 0.25 m in front of the base at shoulder height).
+CATCH_ZONE_CENTRE: tuple[float, float, float] = (0.25, 0.0, 1.2)
+CATCH_ZONE_RADIUS: float = 0.3
 
 
 # --- Background (thesis 3.4 and beyond) -----------------------------------------------------
@@ -113,6 +116,8 @@ BACKGROUND_MODE: str = os.environ.get("THROWCLI_BACKGROUND_MODE", "gate")
 GATE_TAU: float = 12.0
 #: an edge must have changed and unchanged pixels within this many px
 GATE_BAND_PX: int = 2
+#: AUTO_HIGH_FACTOR used on gated frames (clutter edges are removed afterwards anyway)
+GATE_AUTO_FACTOR: float = float(os.environ.get("THROWCLI_GATE_AUTO_FACTOR", 0.2))
 
 
 @dataclass(frozen=True)

@@ -69,6 +69,10 @@ class CpuImpl(_Base):
         h, w = self.shape
         self.stack = np.zeros((2, h, w), dtype=np.uint8)
         self.masks = np.zeros((2, h, w), dtype=np.uint8)
+        # the gate removes clutter edges, so weak ball edges can be kept: lower automatic
+        # thresholds than for an ungated frame
+        self.gate_auto = (config.AUTO_PERCENTILE, config.GATE_AUTO_FACTOR, config.AUTO_LOW_RATIO,
+                          config.AUTO_HIGH_FLOOR, config.AUTO_NOISE_FACTOR)
         self.ws = CannyWorkspace(h, w, 2)
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
         self.edges = None
@@ -99,7 +103,8 @@ class CpuImpl(_Base):
         mode = self.params.background_mode
         gate = bgs is not None and mode in ("gate", "subtract-gate")
         edges, points, npts = edges_pair(
-            self.stack, None if mode == "gate" else bgs, self.offsets, self.lows, self.highs, auto, self.ws
+            self.stack, None if mode == "gate" else bgs, self.offsets, self.lows, self.highs, auto, self.ws,
+            auto_params=self.gate_auto if mode == "gate" and bgs is not None else None,
         )
         if gate:
             from throwcli.stages.background import gate_edges_pair

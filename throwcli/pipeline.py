@@ -21,6 +21,7 @@ from throwcli.backends import resolve_backend
 from throwcli.config import DetectParams
 from throwcli.errors import InputError, UsageError
 from throwcli.io.flight import Flight, load_flight
+from throwcli.camera import _project_one
 from throwcli.stages.stereo import METHODS, StereoRig
 from throwcli.types import CircleFit
 
@@ -31,6 +32,8 @@ INPUT_STATUSES = {
     "unreadable", "outside_background",
 }
 STAGES = ("prepare", "background", "canny", "circles", "triangulate")
+# verdicts of FrameDetector._consistent
+_CONSISTENT, _OFF_TRACK, _INCONSISTENT = 0, 1, 2
 
 
 @dataclass
@@ -149,6 +152,7 @@ class FrameDetector:
         self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
         self._impl = None  # built lazily at the first frame size
         self._pred = None  # this frame's track prediction (X_left, gap) or None
+        self._off_track = 0  # consecutive frames whose consistent pair left the track
         self.current_frame = 0
 
     # radius window and track gate (thesis 3.6: a window around the expected radius) ------
@@ -187,8 +191,8 @@ class FrameDetector:
         for Xc, cam in ((X, calib.left), (Xr, calib.right)):
             if Xc[2] <= self.ball_radius:
                 return None
-            uv = cam.project(Xc)[0]
-            r = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
+            uv = _project_one(Xc[0], Xc[1], Xc[2], cam.K, cam.dist14, cam.tilt)
+            r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
             g = unc if unc is not None else config.GATE_CENTRE_PX + config.GATE_CENTRE_FRACTION * r + config.GATE_GAP_PX * (gap - 1)
             views.append((float(uv[0]), float(uv[1]), float(r), float(g), float(frac)))
         return views
@@ -233,10 +237,11 @@ class FrameDetector:
         X = np.array([b for _, b in h])
         # a least-squares line: gravity bends the path by < 1 mm over a frame, while a
         # quadratic through few far (noisy-depth) points extrapolates noise by centimetres
-        deg = 1
-        coef = np.polyfit(f - f[-1], X, deg)
-        X_pred = np.array([np.polyval(coef[:, i], frame - f[-1]) for i in range(3)])
-        return X_pred, int(frame - f[-1])
+        tm = f.mean()
+        Xm = X.mean(axis=0)
+        dt = f - tm
+        slope = (dt @ (X - Xm)) / (dt @ dt)
+        return Xm + slope * (frame - tm), int(frame - f[-1])
 
     def thresholds(self, frame: int) -> tuple[float, float] | None:
         """Fixed or light-profile thresholds; None means automatic per image."""
@@ -268,7 +273,7 @@ class FrameDetector:
         res.thresholds = used_th
         t1 = time.perf_counter_ns()
         sol = self._solve(fits, e) if fits[0].ok and fits[1].ok else None
-        if self.params.stereo_check and (sol is None or not sol[1]):
+        if self.params.stereo_check and (sol is None or sol[1] != _CONSISTENT):
             # inconsistent or missing: search the detectors' other candidates for a pair
             # that the stereo geometry and the ball's known size agree on
             alt = self._acquire(e)
@@ -289,12 +294,24 @@ class FrameDetector:
             res.status = "triangulation_failed"
             self._record_timing(timings, "total", t0)
             return res
-        out, consistent = sol
+        out, verdict = sol
         res.residual = float(out[6])
-        if self.params.stereo_check and not consistent:
+        if self.params.stereo_check and verdict == _OFF_TRACK:
+            # geometry agrees but the track does not: after a few such frames the track,
+            # not the detection, is what is wrong, so start it again from here
+            self._off_track += 1
+            if self._off_track >= config.TRACK_RESET_FRAMES:
+                self.history.clear()
+                verdict = _CONSISTENT
+            else:
+                res.status = "off_track"
+                self._record_timing(timings, "total", t0)
+                return res
+        if self.params.stereo_check and verdict != _CONSISTENT:
             res.status = "stereo_mismatch"
             self._record_timing(timings, "total", t0)
             return res
+        self._off_track = 0
         res.X_left = out[0:3].copy()
         res.X_world = out[3:6].copy() if self.rig.has_world else res.X_left.copy()
         self.history.append((frame, res.X_left))
@@ -302,7 +319,7 @@ class FrameDetector:
         return res
 
     def _solve(self, fits, e):
-        """Triangulate one pair of circles; returns (out[7], consistent) or None."""
+        """Triangulate one pair of circles; returns (out[7], verdict) or None."""
         ul = fits[0].x + e.left_offset[0]
         vl = fits[0].y + e.left_offset[1]
         ur = fits[1].x + e.right_offset[0]
@@ -313,25 +330,27 @@ class FrameDetector:
             return None
         return out.copy(), self._consistent(out, fits[0].r, fits[1].r)
 
-    def _consistent(self, out, r_left: float, r_right: float) -> bool:
-        """Stereo residual small, and both radii what a ball of the known size at that depth shows."""
+    def _consistent(self, out, r_left: float, r_right: float) -> int:
+        """_CONSISTENT when the stereo residual is small, both radii are what a ball of the
+        known size shows at that depth, and the position is near the track's prediction;
+        _OFF_TRACK when only the last fails; _INCONSISTENT otherwise."""
         if out[6] > config.STEREO_MAX_RESIDUAL_PX:
-            return False
+            return _INCONSISTENT
         calib = self.flight.calibration
         Xl = out[0:3]
+        Xr = calib.left_to_right(Xl)[0]
+        for Xc, cam, r in ((Xl, calib.left, r_left), (Xr, calib.right, r_right)):
+            if Xc[2] <= self.ball_radius:
+                return _INCONSISTENT
+            r_exp = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
+            if abs(r - r_exp) > config.STEREO_RADIUS_TOL * r_exp + config.STEREO_RADIUS_PAD_PX:
+                return _INCONSISTENT
         if self._pred is not None:
             # a ball cannot jump: stay near where the track says it is
             X_pred, gap = self._pred
             if np.linalg.norm(Xl - X_pred) > config.TRACK_MAX_JUMP_M * gap:
-                return False
-        Xr = calib.left_to_right(Xl)[0]
-        for Xc, cam, r in ((Xl, calib.left, r_left), (Xr, calib.right, r_right)):
-            if Xc[2] <= self.ball_radius:
-                return False
-            r_exp = 0.5 * (cam.fx + cam.fy) * self.ball_radius / Xc[2]
-            if abs(r - r_exp) > config.STEREO_RADIUS_TOL * r_exp + config.STEREO_RADIUS_PAD_PX:
-                return False
-        return True
+                return _OFF_TRACK
+        return _CONSISTENT
 
     def _acquire(self, e):
         """The most consistent pair among each image's candidate circles, or None."""
@@ -344,7 +363,7 @@ class FrameDetector:
                 fa = CircleFit(float(a[0]), float(a[1]), float(a[2]), float(a[3]))
                 fb = CircleFit(float(b[0]), float(b[1]), float(b[2]), float(b[3]))
                 sol = self._solve((fa, fb), e)
-                if sol is None or not sol[1]:
+                if sol is None or sol[1] != _CONSISTENT:
                     continue
                 # prefer well-supported pairs, then small residuals
                 cost = sol[0][6] - 0.02 * (a[3] + b[3])

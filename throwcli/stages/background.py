@@ -13,7 +13,7 @@ The row kernel :func:`_subtract_row` is shared with the fused background + blur 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
 @njit(cache=True, nogil=True)
@@ -104,28 +104,36 @@ def subtract_background(sub, background, x_offset, y_offset, out=None) -> np.nda
 
 
 @njit(cache=True, nogil=True)
-def _foreground_mask(src, bg, xo, yo, tau9, mask):
-    """Changed pixels: |3x3 sum of frame - 3x3 sum of background| > 9 tau (borders clamped)."""
+def _changed(src, bg, xo, yo, tau9, mask, r, c):
+    """Is pixel (r, c) changed: |3x3 sum of frame - 3x3 sum of background| > 9 tau?
+
+    Evaluated on demand and memoised in ``mask`` (0 unknown, 1 unchanged, 2 changed):
+    only the pixels around edge points are ever needed, a few percent of the image.
+    """
+    m = mask[r, c]
+    if m != 0:
+        return m == 2
     h, w = src.shape
-    for r in range(h):
-        for c in range(w):
-            s = 0
-            for dr in range(-1, 2):
-                rr = min(max(r + dr, 0), h - 1)
-                for dc in range(-1, 2):
-                    cc = min(max(c + dc, 0), w - 1)
-                    s += np.int32(src[rr, cc]) - np.int32(bg[yo + rr, xo + cc])
-            mask[r, c] = 1 if abs(s) > tau9 else 0
+    s = 0
+    for dr in range(-1, 2):
+        rr = min(max(r + dr, 0), h - 1)
+        for dc in range(-1, 2):
+            cc = min(max(c + dc, 0), w - 1)
+            s += np.int32(src[rr, cc]) - np.int32(bg[yo + rr, xo + cc])
+    ch = abs(s) > tau9
+    mask[r, c] = 2 if ch else 1
+    return ch
 
 
 @njit(cache=True, nogil=True)
-def _gate_points(points, n, mask, edges, band):
+def _gate_points(src, bg, xo, yo, tau9, points, n, mask, edges, band):
     """Keep edge points with both a changed and an unchanged pixel within ``band`` px.
 
     Compacts ``points[:n]`` in place (raster order is preserved) and clears the dropped
     pixels in ``edges``; returns the new count.
     """
     h, w = mask.shape
+    mask[:, :] = 0
     k = 0
     for i in range(n):
         x = points[i, 0]
@@ -140,10 +148,14 @@ def _gate_points(points, n, mask, edges, band):
                 xx = x + dx
                 if xx < 0 or xx >= w:
                     continue
-                if mask[yy, xx]:
+                if _changed(src, bg, xo, yo, tau9, mask, yy, xx):
                     fg = True
                 else:
                     un = True
+                if fg and un:
+                    break
+            if fg and un:
+                break
         if fg and un:
             points[k, 0] = x
             points[k, 1] = y
@@ -153,12 +165,13 @@ def _gate_points(points, n, mask, edges, band):
     return k
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _gate_pair(subs, bgl, bgr, offsets, tau9, band, masks, edges, points, n_points):
-    for i in prange(2):
+    # two images of a few hundred edge points each: a parallel region would cost more
+    # than it saves
+    for i in range(2):
         bg = bgl if i == 0 else bgr
-        _foreground_mask(subs[i], bg, offsets[i, 0], offsets[i, 1], tau9, masks[i])
-        n_points[i] = _gate_points(points[i], n_points[i], masks[i], edges[i], band)
+        n_points[i] = _gate_points(subs[i], bg, offsets[i, 0], offsets[i, 1], tau9, points[i], n_points[i], masks[i], edges[i], band)
 
 
 def gate_edges_pair(subs, backgrounds, offsets, edges, points, n_points, tau: float, band: int, masks) -> None:
@@ -177,7 +190,7 @@ def gate_edges_pair(subs, backgrounds, offsets, edges, points, n_points, tau: fl
     band : int
         Half-width in px of the boundary band an edge must lie in.
     masks : (2, h, w) uint8
-        Workspace for the foreground masks (left holding them afterwards).
+        Workspace for the memoised change tests (0 unknown, 1 unchanged, 2 changed).
     """
     offs = np.ascontiguousarray(offsets, dtype=np.int64)
     for k in range(2):
