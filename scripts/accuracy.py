@@ -30,11 +30,13 @@ from throwcli.simulate import simulate
 from throwcli.stages.smoothing import tracking_error
 
 CONDITIONS = {
-    "ransac, background subtracted": dict(detector="ransac", background=True),
-    "hough, background subtracted": dict(detector="hough", background=True),
+    "ransac, background (gate, default)": dict(detector="ransac", background=True, background_mode="gate"),
+    "hough, background (gate, default)": dict(detector="hough", background=True, background_mode="gate"),
+    "ransac, background subtracted (eq. 3.4.1)": dict(detector="ransac", background=True, background_mode="subtract"),
+    "hough, background subtracted (eq. 3.4.1)": dict(detector="hough", background=True, background_mode="subtract"),
     "ransac, background untouched": dict(detector="ransac", background=False),
     "hough, background untouched": dict(detector="hough", background=False),
-    "opencv (blur+HoughCircles), background subtracted": dict(backend="opencv", background=True),
+    "opencv (blur+HoughCircles), background subtracted": dict(backend="opencv", background=True, background_mode="subtract"),
     "opencv (blur+HoughCircles), background untouched": dict(backend="opencv", background=False),
 }
 

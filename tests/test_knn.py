@@ -108,3 +108,36 @@ def test_k_too_large_is_usage_error():
     db = database_from_arrays([np.zeros((5, 3)) + i for i in range(3)])
     with pytest.raises(UsageError):
         knn_match(np.zeros((3, 3)), db, k=4)
+
+
+@pytest.mark.parametrize("mode", ["positions", "deltas"])
+def test_matcher_serial_parallel_and_hints_match_naive(mode):
+    """KnnMatcher: the serial and parallel searches and any warm-start hint give the brute-force result."""
+    from throwcli.stages.knn import KnnMatcher
+
+    rng = np.random.default_rng(11)
+    trajs = _random_db(rng, 40)
+    db = database_from_arrays(trajs)
+    ser = KnnMatcher(db, k=3, mode=mode, out_of_range_pct=20.0, parallel=False, max_observed=4)
+    par = KnnMatcher(db, k=3, mode=mode, out_of_range_pct=20.0, parallel=True, max_observed=4)
+    src = trajs[9]
+    track = src[1:] + rng.normal(scale=0.2, size=src[1:].shape)
+    prev = None
+    for n in range(3, len(track) + 1):
+        ref = naive_knn(track[:n], trajs, 3, mode, 20.0)
+        bad_hint = knn_match(track[:3] * 5.0 + 7.0, db, k=3, mode=mode, out_of_range_pct=20.0)
+        for got in (ser.match(track, n), par.match(track, n), ser.match(track, n, hint=prev), par.match(track[:n], hint=bad_hint)):
+            assert [(int(t), int(s), int(c)) for t, s, c in zip(got.traj, got.shift, got.n_compared)] == [(t, s, c) for t, s, _, c in ref]
+            np.testing.assert_allclose(got.distance, [d for _, _, d, _ in ref], rtol=1e-12, atol=1e-14)
+        prev = got
+
+
+def test_matcher_nothing_to_compare():
+    from throwcli.stages.knn import KnnMatcher
+
+    db = database_from_arrays([np.arange(15.0).reshape(5, 3) + i for i in range(3)])
+    m = KnnMatcher(db, k=1, mode="deltas")
+    with pytest.raises(ValueError):
+        m.match(np.full((4, 3), np.nan))
+    with pytest.raises(ValueError):
+        m.match(np.zeros((1, 3)))

@@ -9,6 +9,7 @@ from throwcli.cli import app
 from throwcli.io.database import database_from_arrays
 from throwcli.io.tracks import Observation, load_observation
 from throwcli.predict import PredictParams, catch_zone_entry, knn_predict, predict_progressive, weights_for
+from throwcli.stages.knn import knn_match
 
 FPS = 110.0
 
@@ -148,3 +149,93 @@ def test_tracks_csv_input(tmp_path):
     obs = load_observation(p)
     assert obs.fps == pytest.approx(FPS)
     assert len(obs) == 8 and np.isnan(obs.positions[3]).all() and obs.valid.sum() == 7
+
+
+def _rk4_drag_reference(last3, n_ext, fps, g, kd):
+    """Plain-numpy continuation past a reference's end (thesis 2.2.3): RK4, two steps per frame."""
+    r = np.asarray(last3, float)
+    p = r[-1].copy()
+    v = (3.0 * r[-1] - 4.0 * r[-2] + r[-3]) * (0.5 * fps)
+    acc = lambda v: -kd * np.linalg.norm(v) * v - np.array([0.0, 0.0, g])  # noqa: E731
+    h = 0.5 / fps
+    out = []
+    for _ in range(n_ext):
+        for _ in range(2):
+            a1 = acc(v)
+            a2 = acc(v + 0.5 * h * a1)
+            a3 = acc(v + 0.5 * h * a2)
+            a4 = acc(v + h * a3)
+            p = p + h / 6.0 * (v + 2 * (v + 0.5 * h * a1) + 2 * (v + 0.5 * h * a2) + (v + h * a3))
+            v = v + h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
+        out.append(p.copy())
+    return np.array(out)
+
+
+def test_extension_matches_numpy_rk4(throws):
+    from throwcli.predict import _extension
+
+    db = database_from_arrays(throws[:3])
+    for t in range(3):
+        L = int(db.lengths[t])
+        got = _extension(db.positions, t, L, 50, FPS, 9.81, 0.02)
+        np.testing.assert_allclose(got, _rk4_drag_reference(db.positions[t, L - 3:L], 50, FPS, 9.81, 0.02), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode,weighted,subframe", [("deltas", False, True), ("positions", True, True), ("deltas", True, False)])
+def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
+    """Predictor (workspace, lazy continuation, floor cut while predicting, warm start) gives
+    bit-identical results to the full-horizon kernel followed by the floor cut."""
+    from throwcli.predict import Predictor, _extension, _predict_kernel, _refine_kernel, weights_for
+
+    db = database_from_arrays(throws[1:])
+    rng = np.random.default_rng(2)
+    track = throws[0] + rng.normal(scale=0.002, size=throws[0].shape)
+    track[7] = np.nan
+    params = PredictParams(k=3, mode=mode, weighted=weighted, subframe=subframe, out_of_range_pct=20.0, z_floor=0.3)
+    pr = Predictor(db, FPS, params, max_observed=4)  # buffers grow
+    N = len(track)
+    for n in range(5, N + 1, 4):
+        idx, pos, m, fb = pr.predict(track, n, end_index=N - 1)
+        assert not fb
+        # the reference path: knn_match, refinement, every row to the cap, then the cut
+        o = track[:n]
+        ref_m = knn_match(o, db, 3, mode, 20.0)
+        assert np.array_equal(ref_m.traj, m.traj) and np.array_equal(ref_m.shift, m.shift) and np.array_equal(ref_m.distance, m.distance)
+        deltas = mode == "deltas"
+        q = o[1:] - o[:-1] if deltas else o
+        qv = np.all(np.isfinite(q), axis=1)
+        delta, dist = np.zeros(3), m.distance
+        if subframe:
+            delta, dref = _refine_kernel(np.where(qv[:, None], q, 0.0), qv.astype(np.uint8), db.positions, db.lengths, m.traj, m.shift, deltas, 40)
+            dist = np.where(np.isfinite(dref), dref, m.distance)
+        a = int(np.flatnonzero(np.all(np.isfinite(o), axis=1))[-1])
+        mandatory = max(int(np.max(db.lengths[m.traj] - 1 - m.shift)), N - 1)
+        f_last = max(mandatory, n - 1 + int(np.ceil(params.max_horizon_s * FPS)), n)
+        full = _predict_kernel(db.positions, db.lengths, m.traj, m.shift, delta, weights_for(dist, weighted), deltas, a, o[a].copy(), n, f_last, FPS, 9.81, 0.0204)
+        ridx = np.arange(n, f_last + 1)
+        below = np.flatnonzero((ridx > mandatory) & (full[:, 2] < params.z_floor))
+        keep = max(len(ridx) if len(below) == 0 else int(below[0]), int(np.searchsorted(ridx, mandatory, side="right")))
+        assert np.array_equal(idx, ridx[:keep]) and np.array_equal(pos, full[:keep])
+        # knn_predict (its cached workspace) agrees too
+        k_idx, k_pos, _, _ = knn_predict(o, db, FPS, params, end_index=N - 1)
+        assert np.array_equal(k_idx, idx) and np.array_equal(k_pos, pos)
+    assert _extension is not None
+
+
+def test_predictor_threads_deterministic(throws):
+    import numba
+
+    from throwcli.predict import Predictor
+
+    db = database_from_arrays(throws[1:])
+    before = numba.get_num_threads()
+    outs = []
+    try:
+        for nt in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(nt)
+            pr = Predictor(db, FPS, PredictParams(k=3, mode="deltas"))
+            pr.matcher.parallel = True
+            outs.append(pr.predict(throws[0][:30], end_index=60))
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(outs[0][1], outs[1][1]) and np.array_equal(outs[0][2].traj, outs[1][2].traj)

@@ -120,6 +120,11 @@ GATE_BAND_PX: int = 2
 GATE_AUTO_FACTOR: float = float(os.environ.get("THROWCLI_GATE_AUTO_FACTOR", 0.2))
 
 
+def gate_auto_params() -> tuple[float, float, float, float, float]:
+    """Automatic-threshold parameters for gated frames (percentile, factor, ratio, floor, noise)."""
+    return (AUTO_PERCENTILE, GATE_AUTO_FACTOR, AUTO_LOW_RATIO, AUTO_HIGH_FLOOR, AUTO_NOISE_FACTOR)
+
+
 @dataclass(frozen=True)
 class Thresholds:
     """Canny hysteresis thresholds for one frame; ``auto`` means derive them per image."""

@@ -62,7 +62,10 @@ class CudaImpl(_Base):
         bgs = self.det.backgrounds
         mode = getattr(self.params, "background_mode", "subtract")
         gate = bgs is not None and mode in ("gate", "subtract-gate")
+        # gate mode: the CPU's lower automatic thresholds (clutter is gated away afterwards)
+        gate_auto = config.gate_auto_params()
         run_pair_device(self.stack, "resident", self.offsets, self.lows, self.highs, auto, self.ws,
+                        auto_params=gate_auto if mode == "gate" and bgs is not None else None,
                         subtract=mode != "gate")
         npts, used = self.ws.fetch_counts()
         self._host_edges = None

@@ -71,8 +71,7 @@ class CpuImpl(_Base):
         self.masks = np.zeros((2, h, w), dtype=np.uint8)
         # the gate removes clutter edges, so weak ball edges can be kept: lower automatic
         # thresholds than for an ungated frame
-        self.gate_auto = (config.AUTO_PERCENTILE, config.GATE_AUTO_FACTOR, config.AUTO_LOW_RATIO,
-                          config.AUTO_HIGH_FLOOR, config.AUTO_NOISE_FACTOR)
+        self.gate_auto = config.gate_auto_params()
         self.ws = CannyWorkspace(h, w, 2)
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
         self.edges = None

@@ -48,7 +48,7 @@ from throwcli.baselines import drag_predict
 from throwcli.errors import UsageError
 from throwcli.io.database import ReferenceDB
 from throwcli.io.tracks import Observation, Truth
-from throwcli.stages.knn import MODES, Matches, knn_match
+from throwcli.stages.knn import MODES, KnnMatcher, Matches, knn_match  # noqa: F401 (knn_match re-exported)
 
 
 @dataclass
@@ -161,33 +161,70 @@ def fit_weights(window_paths: np.ndarray, observed: np.ndarray) -> np.ndarray:
     return w / total if total > 0 else np.full(len(w), 1.0 / len(w))
 
 
+@njit(cache=True, inline="always")
+def _ext_accel(vx, vy, vz, g, kd):
+    """Drag-and-gravity acceleration ``g - kd |v| v`` (thesis 2.2.3), in the same operation order
+    as the vector form ``-kd * sqrt(sum(v * v)) * v`` with ``g`` taken off z."""
+    f = -kd * np.sqrt(vx * vx + vy * vy + vz * vz)
+    return f * vx, f * vy, f * vz - g
+
+
+@njit(cache=True)
+def _ext_start(db, t, L, fps, state):
+    """Initial state (position, second-order backward-difference velocity) of the continuation of
+    reference t past its last sample (thesis 2.2.3); written to state[0:6]."""
+    for c in range(3):
+        state[c] = db[t, L - 1, c]
+        if L >= 3:
+            state[3 + c] = (3.0 * db[t, L - 1, c] - 4.0 * db[t, L - 2, c] + db[t, L - 3, c]) * (0.5 * fps)
+        else:
+            state[3 + c] = (db[t, L - 1, c] - db[t, L - 2, c]) * fps
+
+
+@njit(cache=True)
+def _ext_step(state, h, g, kd, out_row):
+    """One frame of the ballistic-with-drag continuation: two RK4 steps of h (thesis 2.2.3).
+
+    Scalar form of the vector RK4 with the same association of every operation, so the numbers
+    are bit-identical to it."""
+    px, py, pz = state[0], state[1], state[2]
+    vx, vy, vz = state[3], state[4], state[5]
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for _ in range(2):
+        a1x, a1y, a1z = _ext_accel(vx, vy, vz, g, kd)
+        v2x = vx + hh * a1x
+        v2y = vy + hh * a1y
+        v2z = vz + hh * a1z
+        a2x, a2y, a2z = _ext_accel(v2x, v2y, v2z, g, kd)
+        v3x = vx + hh * a2x
+        v3y = vy + hh * a2y
+        v3z = vz + hh * a2z
+        a3x, a3y, a3z = _ext_accel(v3x, v3y, v3z, g, kd)
+        v4x = vx + h * a3x
+        v4y = vy + h * a3y
+        v4z = vz + h * a3z
+        a4x, a4y, a4z = _ext_accel(v4x, v4y, v4z, g, kd)
+        px = px + h6 * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+        py = py + h6 * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+        pz = pz + h6 * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
+        vx = vx + h6 * (a1x + 2.0 * a2x + 2.0 * a3x + a4x)
+        vy = vy + h6 * (a1y + 2.0 * a2y + 2.0 * a3y + a4y)
+        vz = vz + h6 * (a1z + 2.0 * a2z + 2.0 * a3z + a4z)
+    state[0], state[1], state[2] = px, py, pz
+    state[3], state[4], state[5] = vx, vy, vz
+    out_row[0], out_row[1], out_row[2] = px, py, pz
+
+
 @njit(cache=True)
 def _extension(db, t, length, n_ext, fps, g, kd):
     """Ballistic-with-drag continuation of reference t past its end, n_ext frames (thesis 2.2.3)."""
     out = np.empty((n_ext, 3))
-    L = length
-    p = db[t, L - 1].copy()
-    if L >= 3:
-        v = (3.0 * db[t, L - 1] - 4.0 * db[t, L - 2] + db[t, L - 3]) * (0.5 * fps)
-    else:
-        v = (db[t, L - 1] - db[t, L - 2]) * fps
+    state = np.empty(6)
+    _ext_start(db, t, length, fps, state)
     h = 1.0 / fps / 2.0
     for i in range(n_ext):
-        for _ in range(2):
-            a1 = -kd * np.sqrt(np.sum(v * v)) * v
-            a1[2] -= g
-            v2 = v + 0.5 * h * a1
-            a2 = -kd * np.sqrt(np.sum(v2 * v2)) * v2
-            a2[2] -= g
-            v3 = v + 0.5 * h * a2
-            a3 = -kd * np.sqrt(np.sum(v3 * v3)) * v3
-            a3[2] -= g
-            v4 = v + h * a3
-            a4 = -kd * np.sqrt(np.sum(v4 * v4)) * v4
-            a4[2] -= g
-            p = p + h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v = v + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        out[i] = p
+        _ext_step(state, h, g, kd, out[i])
     return out
 
 
@@ -203,20 +240,42 @@ def _ref_at(db, t, L, ext, x, c):
     return a + u * (b - a)
 
 
+@njit(cache=True, inline="always")
+def _interp_in(db, t, L, j, u, c):
+    """Linear interpolation inside reference t at j + u; past its last sample the (empty)
+    continuation reads as 0, as an unextended :func:`_ref_at` does (u is 0 there)."""
+    a = db[t, j, c]
+    b = db[t, j + 1, c] if j + 1 < L else 0.0
+    return a + u * (b - a)
+
+
 @njit(cache=True)
 def _subframe_distance(q, valid, db, t, L, s, delta, deltas, i0, i1):
+    """Mean distance (eq. 3.9.5) at the fractional alignment s + delta against the linearly
+    interpolated reference; the caller keeps every index inside the reference."""
     acc = 0.0
     n = 0
-    empty = np.zeros((1, 3))
     for i in range(i0, i1):
         if valid[i] == 0:
             continue
         x = i + s + delta
+        j = int(np.floor(x))
+        if j < 0:
+            j = 0
+        u = x - j
+        j2 = 0
+        u2 = 0.0
+        if deltas:
+            x2 = x + 1.0
+            j2 = int(np.floor(x2))
+            if j2 < 0:
+                j2 = 0
+            u2 = x2 - j2
         d2 = 0.0
         for c in range(3):
-            r = _ref_at(db, t, L, empty, x, c)
+            r = _interp_in(db, t, L, j, u, c)
             if deltas:
-                r = _ref_at(db, t, L, empty, x + 1.0, c) - r
+                r = _interp_in(db, t, L, j2, u2, c) - r
             e = q[i, c] - r
             d2 += e * e
         acc += np.sqrt(d2)
@@ -305,6 +364,59 @@ def _predict_kernel(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anch
     return out
 
 
+@njit(cache=True, inline="always")
+def _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, c):
+    """:func:`_ref_at` for match i, computing its continuation only as far as it is read."""
+    j = int(np.floor(x))
+    if j < 0:
+        j = 0
+    u = x - j
+    while j + 1 >= L + nxt[i]:
+        _ext_step(state[i], h, g, kd, ext[i, nxt[i]])
+        nxt[i] += 1
+    a = db[t, j, c] if j < L else ext[i, j - L, c]
+    b = db[t, j + 1, c] if j + 1 < L else ext[i, j + 1 - L, c]
+    return a + u * (b - a)
+
+
+@njit(cache=True)
+def _predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, mandatory, z_floor, fps, g, kd, out, ext, state, nxt, base):
+    """Weighted k-NN prediction (eq. 2.2.13/2.2.14) for grid indices f_first.., row by row into
+    ``out``, stopping at the first index past ``mandatory`` whose height is below ``z_floor`` (or
+    after f_last). Returns the number of rows kept. The same numbers as :func:`_predict_kernel`
+    followed by the floor cut, without computing the rows or continuations the cut drops."""
+    k = traj.shape[0]
+    h = 1.0 / fps / 2.0
+    for i in range(k):
+        _ext_start(db, traj[i], lengths[traj[i]], fps, state[i])
+        nxt[i] = 0
+        s = shift[i] + delta[i]
+        for c in range(3):
+            base[i, c] = 0.0
+            if deltas:
+                base[i, c] = anchor_pos[c] - _ref_lazy(db, traj[i], lengths[traj[i]], ext, state, nxt, i, anchor_idx + s, h, g, kd, c)
+    kept = 0
+    for f in range(f_first, f_last + 1):
+        ax = 0.0
+        ay = 0.0
+        az = 0.0
+        for i in range(k):
+            t = traj[i]
+            L = lengths[t]
+            x = f + (shift[i] + delta[i])
+            ax += w[i] * (base[i, 0] + _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, 0))
+            ay += w[i] * (base[i, 1] + _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, 1))
+            az += w[i] * (base[i, 2] + _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, 2))
+        r = f - f_first
+        out[r, 0] = ax
+        out[r, 1] = ay
+        out[r, 2] = az
+        if f > mandatory and az < z_floor:
+            break
+        kept = r + 1
+    return kept
+
+
 def catch_zone_entry(t, positions, centre, radius) -> Intercept | None:
     """First entry of the polyline ``positions`` (times ``t``) into the sphere (centre, radius).
 
@@ -332,6 +444,178 @@ def catch_zone_entry(t, positions, centre, radius) -> Intercept | None:
     i = int(idx[0])
     ui = float(u[i])
     return Intercept(float(tt[i] + ui * (tt[i + 1] - tt[i])), p[i] + ui * d[i])
+
+
+class Predictor:
+    """Per-flight prediction workspace: the database's arrays, a :class:`KnnMatcher` and scratch
+    buffers, created once; :meth:`predict` then runs the per-frame k-NN match and prediction
+    without rebuilding them (results identical to :func:`knn_predict`).
+
+    Parameters
+    ----------
+    db : ReferenceDB
+    fps : float
+    params : PredictParams, optional
+    exclude : optional
+        Trajectories to leave out (see :func:`knn_match`).
+    max_observed : int
+        Expected longest observation (buffers grow past it when needed).
+    warm_start : bool
+        Seed each search's upper bound with the previous call's matches (exact either way; it
+        only saves work when consecutive calls extend the same track).
+    """
+
+    def __init__(self, db: ReferenceDB, fps: float, params: PredictParams | None = None, exclude=None,
+                 max_observed: int = 128, warm_start: bool = True):
+        self.params = params = (params or PredictParams()).validate()
+        self.db = db
+        self.fps = float(fps)
+        self.deltas = params.mode == "deltas"
+        self.exclude = exclude
+        try:
+            self.matcher = KnnMatcher(db, params.k, params.mode, params.out_of_range_pct, exclude, max_observed)
+        except ValueError:
+            self.matcher = None  # a bad exclude: knn_match would fail on every call
+        self.warm_start = bool(warm_start)
+        self._last = None
+        self._seen = np.empty((max(int(max_observed), 2), 3))
+        self._seen_n = 0
+        self._cap = int(np.ceil(params.max_horizon_s * self.fps))
+        k = params.k
+        self._w_plain = {j: np.full(j, 1.0 / j) for j in range(1, k + 1)}
+        self._state = np.empty((k, 6))
+        self._nxt = np.zeros(k, dtype=np.int64)
+        self._base = np.empty((k, 3))
+        self._zero_delta = np.zeros(k)
+        self._rows = np.empty((0, 3))
+        self._ext = np.empty((k, 0, 3))
+        self._g = float(config.GRAVITY_M_S2)
+        self._kd = float(config.DRAG_KD_PER_M)
+
+    def reset(self) -> None:
+        """Forget the previous call's matches (a new flight)."""
+        self._last = None
+        self._seen_n = 0
+
+    def _extends(self, obs, n) -> bool:
+        """Whether the first rows of this observation are the previous call's observation."""
+        s = self._seen_n
+        return self._last is not None and 0 < s <= n and np.array_equal(obs[:s], self._seen[:s], equal_nan=True)
+
+    def _remember(self, obs, n, m) -> None:
+        if not self.warm_start:
+            return
+        if m is None or len(m) < self.matcher.k:
+            self._last = None
+            self._seen_n = 0
+            return
+        if self._seen.shape[0] < n:
+            self._seen = np.empty((max(n, 2 * self._seen.shape[0]), 3))
+        self._seen[:n] = obs[:n]
+        self._seen_n = n
+        self._last = m
+
+    def _buffers(self, n_rows, n_ext):
+        if self._rows.shape[0] < n_rows:
+            self._rows = np.empty((max(n_rows, 2 * self._rows.shape[0]), 3))
+        if self._ext.shape[1] < n_ext:
+            self._ext = np.empty((self._ext.shape[0], max(n_ext, 2 * self._ext.shape[1]), 3))
+
+    def predict(self, observed: np.ndarray, n: int | None = None, end_index: int = 0, copy: bool = True):
+        """Predict the frames after the first ``n`` observed positions (all rows when None).
+
+        Parameters
+        ----------
+        observed : ndarray (>= n, 3), float64
+            The track on the grid, NaN rows for frames without a position; only rows < n are read.
+        n : int, optional
+        end_index : int
+            The horizon reaches at least this grid index.
+        copy : bool
+            False returns ``positions`` as a view of the workspace, valid until the next call.
+
+        Returns
+        -------
+        index, positions, matches, fallback
+            As :func:`knn_predict`.
+        """
+        obs = observed if (isinstance(observed, np.ndarray) and observed.dtype == np.float64) else np.asarray(observed, dtype=np.float64)
+        n = obs.shape[0] if n is None else int(n)
+        params = self.params
+        fps = self.fps
+        cap = n - 1 + self._cap
+        m = None
+        if self.matcher is not None and n >= 1:
+            hint = self._last if (self.warm_start and self._extends(obs, n)) else None
+            n_valid = self.matcher.prepare(obs, n)
+            if n_valid >= 1:
+                m = self.matcher._search(n_valid, hint)
+            self._remember(obs, n, m)
+        if m is None or len(m) == 0:
+            o = obs[:n]
+            valid = np.all(np.isfinite(o), axis=1)
+            idx = np.arange(n, max(cap, end_index) + 1, dtype=np.int64)
+            ti = np.flatnonzero(valid)
+            pos = drag_predict(ti / fps, o[valid], idx / fps)
+            return _floor_cut(idx, pos, end_index, params.z_floor) + (m, True)
+        a = n - 1
+        while a >= 0 and not (np.isfinite(obs[a, 0]) and np.isfinite(obs[a, 1]) and np.isfinite(obs[a, 2])):
+            a -= 1
+        deltas = self.deltas
+        mt = self.matcher
+        dist = m.distance
+        delta = self._zero_delta[: len(m)]
+        if params.subframe:
+            delta, dref = _refine_kernel(mt.q[: mt.m], mt.valid[: mt.m], mt.positions, mt.lengths, m.traj, m.shift, deltas, 40)
+            dist = np.where(np.isfinite(dref), dref, m.distance)
+        lengths = mt.lengths
+        ref_end = int(np.max(lengths[m.traj] - 1 - m.shift))
+        mandatory = max(ref_end, end_index)
+        f_last = max(mandatory, cap, n)
+        anchor = obs[a].copy()
+        if params.fit_weights and len(m) > 1:
+            args = (a, anchor)
+            paths = np.stack([
+                _predict_kernel(mt.positions, lengths, m.traj, m.shift, delta, np.eye(len(m))[i], deltas, *args, 0, f_last, fps, self._g, self._kd)
+                for i in range(len(m))
+            ])
+            w = fit_weights(paths[:, :n], obs[:n])
+            pos = np.tensordot(w, paths[:, n:], axes=1)
+            idx = np.arange(n, f_last + 1, dtype=np.int64)
+            return _floor_cut(idx, pos, mandatory, params.z_floor) + (m, False)
+        w = weights_for(dist, True) if params.weighted else self._w_plain[len(m)]
+        # the continuation reads at most index floor(f_last + s + delta) + 1 of each match
+        n_ext = f_last + int(np.max(m.shift)) + 4 - int(np.min(lengths[m.traj]))
+        self._buffers(f_last - n + 1, max(n_ext, 2))
+        kept = _predict_rows(mt.positions, lengths, m.traj, m.shift, delta, w, deltas, a, anchor, n, f_last, mandatory,
+                             float(params.z_floor), fps, self._g, self._kd, self._rows, self._ext, self._state, self._nxt, self._base)
+        pos = self._rows[:kept]
+        return np.arange(n, n + kept, dtype=np.int64), (pos.copy() if copy else pos), m, False
+
+
+def _floor_cut(idx, pos, mandatory, z_floor):
+    """Cut where the prediction falls below the floor, once the mandatory part is done."""
+    below = np.flatnonzero((idx > mandatory) & (pos[:, 2] < z_floor))
+    keep = len(idx) if len(below) == 0 else int(below[0])
+    keep = max(keep, int(np.searchsorted(idx, mandatory, side="right")))
+    return idx[:keep], pos[:keep]
+
+
+_CACHE: dict = {}
+
+
+def _predictor_for(db, fps, params, exclude) -> Predictor:
+    """The Predictor of the last knn_predict call with the same database object and options
+    (a one-entry cache, so that per-frame callers of knn_predict do not rebuild it)."""
+    ex = None if exclude is None else np.asarray(exclude)
+    key = (id(db), id(db.positions), id(db.lengths), float(fps), repr(params),
+           None if ex is None else (ex.dtype.str, ex.shape, ex.tobytes()))
+    hit = _CACHE.get("p")
+    if hit is not None and hit[0] == key and hit[1].db is db and hit[1].matcher is not None and hit[1].matcher.positions is db.positions:
+        return hit[1]
+    pr = Predictor(db, fps, params, exclude)
+    _CACHE["p"] = (key, pr)
+    return pr
 
 
 def knn_predict(
@@ -364,55 +648,15 @@ def knn_predict(
     matches : Matches or None
     fallback : bool
         True when no reference admitted a shift and the drag baseline answered.
+
+    See Also
+    --------
+    Predictor : the same with its workspace kept by the caller (one per flight).
     """
     obs = np.asarray(observed, dtype=np.float64)
-    n = obs.shape[0]
-    valid = np.all(np.isfinite(obs), axis=1)
-    a = int(np.flatnonzero(valid)[-1])
-    cap = n - 1 + int(np.ceil(params.max_horizon_s * fps))
-    try:
-        m = knn_match(obs, db, params.k, params.mode, params.out_of_range_pct, exclude=exclude)
-    except ValueError:
-        m = None
-    if m is None or len(m) == 0:
-        idx = np.arange(n, max(cap, end_index) + 1, dtype=np.int64)
-        ti = np.flatnonzero(valid)
-        pos = drag_predict(ti / fps, obs[valid], idx / fps)
-        mandatory = end_index
-        fallback = True
-    else:
-        deltas = params.mode == "deltas"
-        dist = m.distance
-        delta = np.zeros(len(m))
-        if params.subframe:
-            q = obs[1:] - obs[:-1] if deltas else obs
-            qv = np.all(np.isfinite(q), axis=1)
-            delta, dref = _refine_kernel(np.where(qv[:, None], q, 0.0), qv.astype(np.uint8), db.positions, db.lengths, m.traj, m.shift, deltas, 40)
-            dist = np.where(np.isfinite(dref), dref, m.distance)
-        ref_end = int(np.max(db.lengths[m.traj] - 1 - m.shift))
-        mandatory = max(ref_end, end_index)
-        f_last = max(mandatory, cap, n)
-        args = (a, obs[a].copy())
-        if params.fit_weights and len(m) > 1:
-            # each neighbour's own path over the observed window and the future (w = e_i)
-            paths = np.stack([
-                _predict_kernel(db.positions, db.lengths, m.traj, m.shift, delta, np.eye(len(m))[i], deltas, *args, 0, f_last, float(fps), config.GRAVITY_M_S2, config.DRAG_KD_PER_M)
-                for i in range(len(m))
-            ])
-            w = fit_weights(paths[:, :n], obs)
-            pos = np.tensordot(w, paths[:, n:], axes=1)
-        else:
-            w = weights_for(dist, params.weighted)
-            pos = _predict_kernel(
-                db.positions, db.lengths, m.traj, m.shift, delta, w, deltas, *args, n, f_last, float(fps), config.GRAVITY_M_S2, config.DRAG_KD_PER_M
-            )
-        idx = np.arange(n, f_last + 1, dtype=np.int64)
-        fallback = False
-    # cut where the prediction falls below the floor, once the mandatory part is done
-    below = np.flatnonzero((idx > mandatory) & (pos[:, 2] < params.z_floor))
-    keep = len(idx) if len(below) == 0 else int(below[0])
-    keep = max(keep, int(np.searchsorted(idx, mandatory, side="right")))
-    return idx[:keep], pos[:keep], m, fallback
+    if obs.ndim != 2 or obs.shape[1] != 3:
+        raise ValueError(f"observed must have shape (n, 3); got {obs.shape}")
+    return _predictor_for(db, fps, params, exclude).predict(obs, obs.shape[0], end_index)
 
 
 def predict_progressive(obs: Observation, db: ReferenceDB, params: PredictParams | None = None, progress=None) -> ProgressiveResult:
@@ -427,13 +671,14 @@ def predict_progressive(obs: Observation, db: ReferenceDB, params: PredictParams
     valid = obs.valid
     cnt = np.cumsum(valid)
     counts = list(range(params.min_observed, N + 1))
+    predictor = Predictor(db, fps, params, max_observed=N)
     for j, n in enumerate(counts):
         if progress is not None:
             progress(j, len(counts))
         if cnt[n - 1] < 2:
             continue
         t_start = time.perf_counter()
-        idx, pos, m, fb = knn_predict(obs.positions[:n], db, fps, params, end_index=N - 1)
+        idx, pos, m, fb = predictor.predict(obs.positions, n, end_index=N - 1)
         compute = time.perf_counter() - t_start
         t_idx = obs.t[0] + idx / fps
         a = int(np.flatnonzero(valid[:n])[-1])

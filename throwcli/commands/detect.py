@@ -20,6 +20,7 @@ DETECTORS = ("ransac", "hough")
 STRATEGIES = ("straightforward", "edge-queue", "inverse")
 DRAWS = ("pythagoras", "trig")
 THRESHOLD_MODES = ("default", "auto", "fixed", "profile")
+BACKGROUND_MODES = ("gate", "subtract", "subtract-gate")
 
 
 def parse_range(text: str | None, option: str) -> tuple[float, float] | None:
@@ -61,7 +62,8 @@ def detect_cmd(
     detector: str = typer.Option("ransac", help="Circle detector: ransac | hough."),
     hough_strategy: str = typer.Option(config.HOUGH_STRATEGY, help="Hough voting: straightforward | edge-queue | inverse."),
     circle_draw: str = typer.Option(config.CIRCLE_DRAW, help="Circle drawing: pythagoras | trig."),
-    background: bool = typer.Option(True, "--background/--no-background", help="Subtract the background images (when the flight has them)."),
+    background: bool = typer.Option(True, "--background/--no-background", help="Use the background images (when the flight has them)."),
+    background_mode: str = typer.Option(config.BACKGROUND_MODE, help="gate: keep edges on the boundary of the changed region | subtract: thesis eq. 3.4.1 | subtract-gate: both."),
     thresholds: str = typer.Option("default", help="Canny thresholds: auto | fixed | profile [default: from flight.toml, else auto]."),
     low: float = typer.Option(config.CANNY_LOW, help="Fixed low hysteresis threshold."),
     high: float = typer.Option(config.CANNY_HIGH, help="Fixed high hysteresis threshold."),
@@ -71,6 +73,8 @@ def detect_cmd(
     trials: int = typer.Option(config.RANSAC_TRIALS, min=1, help="RANSAC trials per image."),
     seed: int = typer.Option(config.RANSAC_SEED, help="RANSAC seed."),
     sphere_bias: bool = typer.Option(True, "--sphere-bias/--no-sphere-bias", help="Correct the sphere-image centre bias."),
+    track_gate: bool = typer.Option(True, "--track-gate/--no-track-gate", help="Search only where the track (or the cropping unit) says the ball is."),
+    stereo_check: bool = typer.Option(True, "--stereo-check/--no-stereo-check", help="Reject pairs the stereo geometry and the ball's size disagree with; search other candidates."),
     backend: str = typer.Option(config.DEFAULT_BACKEND, help="auto | cpu | cuda | opencv."),
     plots: bool = typer.Option(False, "--plots", help="Write PNGs of the 3D track and of a few frames."),
 ) -> None:
@@ -83,6 +87,7 @@ def detect_cmd(
         hough_strategy=choice(hough_strategy, STRATEGIES, "--hough-strategy"),
         circle_draw=choice(circle_draw, DRAWS, "--circle-draw"),
         background=background,
+        background_mode=choice(background_mode, BACKGROUND_MODES, "--background-mode"),
         threshold_mode=choice(thresholds, THRESHOLD_MODES, "--thresholds"),
         low=low,
         high=high,
@@ -92,6 +97,8 @@ def detect_cmd(
         trials=trials,
         seed=seed,
         sphere_bias=sphere_bias,
+        track_gate=track_gate,
+        stereo_check=stereo_check,
         backend=backend,
     )
     if low < 0 or high <= 0 or low > high:

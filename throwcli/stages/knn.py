@@ -169,6 +169,40 @@ def _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr):
 
 
 @njit(cache=True)
+def _prepare_into(obs, n, deltas, q, valid, cnt, qp):
+    """The compared sequence of the first n observed positions (the positions, or their
+    differences, eq. 3.9.11) with NaN elements zeroed, its validity flags, valid-count prefix
+    and prefix sums, written into preallocated buffers. Returns its length m."""
+    m = n - 1 if deltas else n
+    cnt[0] = 0
+    for c in range(3):
+        qp[0, c] = 0.0
+    for i in range(m):
+        if deltas:
+            e0 = obs[i + 1, 0] - obs[i, 0]
+            e1 = obs[i + 1, 1] - obs[i, 1]
+            e2 = obs[i + 1, 2] - obs[i, 2]
+        else:
+            e0 = obs[i, 0]
+            e1 = obs[i, 1]
+            e2 = obs[i, 2]
+        ok = np.isfinite(e0) and np.isfinite(e1) and np.isfinite(e2)
+        cnt[i + 1] = cnt[i] + (1 if ok else 0)
+        valid[i] = 1 if ok else 0
+        if not ok:
+            e0 = 0.0
+            e1 = 0.0
+            e2 = 0.0
+        q[i, 0] = e0
+        q[i, 1] = e1
+        q[i, 2] = e2
+        qp[i + 1, 0] = qp[i, 0] + e0
+        qp[i + 1, 1] = qp[i, 1] + e1
+        qp[i + 1, 2] = qp[i, 2] + e2
+    return m
+
+
+@njit(cache=True)
 def _prepare(q):
     """Validity flags, valid-count prefix, NaN-zeroed copy and prefix sums of the observed sequence."""
     m = q.shape[0]
@@ -187,113 +221,193 @@ def _prepare(q):
     return valid, cnt, qc, qp
 
 
-@njit(cache=True, parallel=True, fastmath=config.FASTMATH)
-def _match_kernel(q, valid, cnt, q_prefix, db, lengths, prefix, excluded, deltas, max_out, k, use_lb):
-    """k-NN search over all trajectories and shifts (thesis 3.9.1 positions, 3.9.2 deltas).
+@njit(cache=True, inline="always")
+def _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin):
+    """Pass 1 for trajectory t: its smallest centroid bound over all shifts (lbmin[t]) and the
+    real distance at that shift (ub[t]); both inf when no shift is admissible."""
+    lr = lengths[t] - off
+    lb_min = np.inf
+    lb_s = 0
+    b0 = 0
+    b1 = 0
+    bn = 0
+    # shifts that keep the whole observation inside the reference: a tight loop
+    for s in range(0, lr - m + 1):
+        lb = 0.0
+        for c in range(3):
+            if deltas:
+                rsum = db[t, m + s, c] - db[t, s, c]
+            else:
+                rsum = prefix[t, m + s, c] - prefix[t, s, c]
+            diff = q_prefix[m, c] - rsum
+            lb += diff * diff
+        if lb < lb_min:
+            lb_min = lb
+            lb_s = s
+    if lb_min < np.inf:
+        lb_min *= inv[m] * inv[m]
+        b0 = 0
+        b1 = m
+        bn = m
+    # shifts with part of the observation outside (at most max_out elements)
+    for s in range(-(m - 1), lr):
+        if 0 <= s <= lr - m:
+            continue
+        i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
+        if n_cmp == 0:
+            continue
+        lb = _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas)
+        if lb < lb_min or (lb == lb_min and s < lb_s):
+            lb_min = lb
+            lb_s = s
+            b0 = i0
+            b1 = i1
+            bn = n_cmp
+    if bn > 0:
+        lbmin[t] = np.sqrt(lb_min)
+        ub[t] = _exact(q, valid, db, t, lb_s, b0, b1, bn, deltas, np.inf)
+    else:
+        lbmin[t] = np.inf
+        ub[t] = np.inf
 
-    Returns the k selected trajectory positions (-1 padded) and the per-trajectory best
-    (distance, shift, n_compared); pruned or inadmissible trajectories have distance inf.
-    """
-    n_traj = db.shape[0]
-    m = q.shape[0]
-    off = 1 if deltas else 0
-    active = np.ones(n_traj, dtype=np.uint8)
-    for e in excluded:
-        active[e] = 0
-    inv = np.zeros(m + 1)
-    for i in range(1, m + 1):
-        inv[i] = 1.0 / i
-    # pass 1: per trajectory, the smallest bound over its shifts and the real distance at that
-    # shift; the k-th smallest real distance bounds the final k-th best from above
-    ub = np.full(n_traj, np.inf)
-    lbmin = np.full(n_traj, np.inf)
-    if use_lb:
-        for t in prange(n_traj):
-            if active[t] == 0:
+
+@njit(cache=True, inline="always")
+def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n):
+    """Pass 2 for trajectory t: its exact best shift (smallest distance, then smallest shift),
+    skipping shifts that provably cannot beat min(its best so far, upper)."""
+    lr = lengths[t] - off
+    bd = np.inf
+    bs = 0
+    bn = 0
+    for s in range(-(m - 1), lr):
+        i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
+        if n_cmp == 0:
+            continue
+        thr = bd if bd < upper else upper
+        if use_lb and thr < np.inf:
+            cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
+            if _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas) > cut * cut:
                 continue
-            lr = lengths[t] - off
-            lb_min = np.inf
-            lb_s = 0
-            b0 = 0
-            b1 = 0
-            bn = 0
-            # shifts that keep the whole observation inside the reference: a tight loop
-            for s in range(0, lr - m + 1):
-                lb = 0.0
-                for c in range(3):
-                    if deltas:
-                        rsum = db[t, m + s, c] - db[t, s, c]
-                    else:
-                        rsum = prefix[t, m + s, c] - prefix[t, s, c]
-                    diff = q_prefix[m, c] - rsum
-                    lb += diff * diff
-                if lb < lb_min:
-                    lb_min = lb
-                    lb_s = s
-            if lb_min < np.inf:
-                lb_min *= inv[m] * inv[m]
-                b0 = 0
-                b1 = m
-                bn = m
-            # shifts with part of the observation outside (at most max_out elements)
-            for s in range(-(m - 1), lr):
-                if 0 <= s <= lr - m:
-                    continue
-                i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
-                if n_cmp == 0:
-                    continue
-                lb = _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas)
-                if lb < lb_min or (lb == lb_min and s < lb_s):
-                    lb_min = lb
-                    lb_s = s
-                    b0 = i0
-                    b1 = i1
-                    bn = n_cmp
-            if bn > 0:
-                lbmin[t] = np.sqrt(lb_min)
-                ub[t] = _exact(q, valid, db, t, lb_s, b0, b1, bn, deltas, np.inf)
-    upper = np.inf
-    if use_lb:
-        finite = 0
-        for t in range(n_traj):
-            if ub[t] < np.inf:
-                finite += 1
-        if finite >= k:
-            upper = np.partition(ub, k - 1)[k - 1]
+            if _lower_bound_split(q_prefix, cnt, db, prefix, t, s, i0, i1, n_cmp, deltas) > cut:
+                continue
+        d = _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr)
+        if d < bd:
+            bd = d
+            bs = s
+            bn = n_cmp
+    best_d[t] = bd
+    best_s[t] = bs
+    best_n[t] = bn
+
+
+@njit(cache=True, fastmath=config.FASTMATH)
+def _pass1_serial(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, ub, lbmin):
+    """Pass 1 of the k-NN search (thesis 3.9.1/3.9.2), one trajectory after the other."""
+    off = 1 if deltas else 0
+    for t in range(db.shape[0]):
+        if active[t] == 0:
+            ub[t] = np.inf
+            lbmin[t] = np.inf
+            continue
+        _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin)
+
+
+@njit(cache=True, parallel=True, fastmath=config.FASTMATH)
+def _pass1_parallel(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, ub, lbmin):
+    """Pass 1 of the k-NN search, parallel over trajectories (each writes only its own slots)."""
+    off = 1 if deltas else 0
+    for t in prange(db.shape[0]):
+        if active[t] == 0:
+            ub[t] = np.inf
+            lbmin[t] = np.inf
+            continue
+        _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin)
+
+
+@njit(cache=True, fastmath=config.FASTMATH)
+def _pass2_serial(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, best_d, best_s, best_n):
+    """Pass 2 of the k-NN search (thesis 3.9.1/3.9.2), one trajectory after the other."""
+    off = 1 if deltas else 0
     up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
-    # pass 2: the exact best shift of every trajectory that can still be among the k best
-    best_d = np.full(n_traj, np.inf)
-    best_s = np.zeros(n_traj, dtype=np.int64)
-    best_n = np.zeros(n_traj, dtype=np.int64)
-    for t in prange(n_traj):
+    for t in range(db.shape[0]):
         if active[t] == 0 or lbmin[t] > up_cut:
+            best_d[t] = np.inf
+            best_s[t] = 0
+            best_n[t] = 0
+            continue
+        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n)
+
+
+@njit(cache=True, parallel=True, fastmath=config.FASTMATH)
+def _pass2_parallel(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, best_d, best_s, best_n):
+    """Pass 2 of the k-NN search, parallel over trajectories (each writes only its own slots)."""
+    off = 1 if deltas else 0
+    up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
+    for t in prange(db.shape[0]):
+        if active[t] == 0 or lbmin[t] > up_cut:
+            best_d[t] = np.inf
+            best_s[t] = 0
+            best_n[t] = 0
+            continue
+        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n)
+
+
+@njit(cache=True)
+def _kth_smallest(x, k, buf):
+    """The k-th smallest finite value of x (inf when fewer than k are finite); buf has k slots."""
+    nb = 0
+    for t in range(x.shape[0]):
+        v = x[t]
+        if not v < np.inf:
+            continue
+        if nb < k:
+            j = nb
+            nb += 1
+        elif v < buf[k - 1]:
+            j = k - 1
+        else:
+            continue
+        while j > 0 and buf[j - 1] > v:
+            buf[j] = buf[j - 1]
+            j -= 1
+        buf[j] = v
+    return buf[k - 1] if nb >= k else np.inf
+
+
+@njit(cache=True)
+def _hint_upper(q, valid, cnt, db, lengths, active, deltas, max_out, m, hint_t, hint_s, k, buf):
+    """An upper bound on the final k-th best distance from k distinct candidate (trajectory,
+    shift) pairs (e.g. the previous frame's matches): the k-th smallest of their real distances.
+    inf when fewer than k candidates are admissible."""
+    off = 1 if deltas else 0
+    nb = 0
+    for r in range(hint_t.shape[0]):
+        t = hint_t[r]
+        if t < 0 or active[t] == 0:
+            continue
+        _, _, n_cmp = _shift_range(hint_s[r], m, lengths[t] - off, cnt, max_out)
+        if n_cmp == 0:
             continue
         lr = lengths[t] - off
-        bd = np.inf
-        bs = 0
-        bn = 0
-        for s in range(-(m - 1), lr):
-            i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
-            if n_cmp == 0:
-                continue
-            thr = bd if bd < upper else upper
-            if use_lb and thr < np.inf:
-                cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
-                if _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas) > cut * cut:
-                    continue
-                if _lower_bound_split(q_prefix, cnt, db, prefix, t, s, i0, i1, n_cmp, deltas) > cut:
-                    continue
-            d = _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr)
-            if d < bd:
-                bd = d
-                bs = s
-                bn = n_cmp
-        best_d[t] = bd
-        best_s[t] = bs
-        best_n[t] = bn
-    # deterministic merge: (distance, trajectory); one shift per trajectory
-    sel = np.full(k, -1, dtype=np.int64)
-    taken = np.zeros(n_traj, dtype=np.uint8)
+        s = hint_s[r]
+        i0 = -s if s < 0 else 0
+        i1 = lr - s if lr - s < m else m
+        buf[nb] = _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, np.inf)
+        nb += 1
+    if nb < k:
+        return np.inf
+    return _kth_smallest(buf[:nb], k, buf[nb:nb + k])
+
+
+@njit(cache=True)
+def _select(best_d, k, taken, sel):
+    """Deterministic merge: the k smallest (distance, trajectory); one shift per trajectory."""
+    n_traj = best_d.shape[0]
+    for t in range(n_traj):
+        taken[t] = 0
+    for r in range(k):
+        sel[r] = -1
+    n_sel = 0
     for r in range(k):
         bt = -1
         bdist = np.inf
@@ -305,12 +419,172 @@ def _match_kernel(q, valid, cnt, q_prefix, db, lengths, prefix, excluded, deltas
             break
         taken[bt] = 1
         sel[r] = bt
-    return sel, best_d, best_s, best_n
+        n_sel += 1
+    return n_sel
 
 
 def observed_sequence(observed: np.ndarray, mode: str) -> np.ndarray:
     """The compared sequence: the positions, or their consecutive differences (eq. 3.9.11)."""
     return observed if mode == "positions" else observed[1:] - observed[:-1]
+
+
+#: Shift evaluations (trajectories x shifts) below which the serial search is used: a short
+#: search finishes before a parallel region's threads would be woken (and, on a loaded machine,
+#: does not wait for a descheduled worker).
+PARALLEL_MIN_WORK = 200_000
+
+
+def _excluded_indices(exclude, n_traj):
+    if exclude is None:
+        return _NO_EXCLUDE
+    ex = np.asarray(exclude)
+    excluded = np.flatnonzero(ex) if ex.dtype == bool else np.unique(ex.astype(np.int64).ravel())
+    if len(excluded) and (excluded.min() < 0 or excluded.max() >= n_traj):
+        raise ValueError("exclude names a trajectory outside the database")
+    return excluded
+
+
+def _validate(db, k, mode, out_of_range_pct, exclude):
+    if mode not in MODES:
+        raise UsageError(f"--mode must be one of {', '.join(MODES)}; got '{mode}'")
+    if not (0.0 <= float(out_of_range_pct) <= 100.0):
+        raise UsageError(f"--out-of-range must be between 0 and 100; got {out_of_range_pct}")
+    k = int(k)
+    n_traj = db.n_trajectories
+    excluded = _excluded_indices(exclude, n_traj)
+    n_active = n_traj - len(excluded)
+    if k < 1:
+        raise UsageError(f"--k must be at least 1; got {k}")
+    if k > n_active:
+        raise UsageError(f"--k {k} is larger than the number of reference trajectories ({n_active})")
+    return k, excluded
+
+
+class KnnMatcher:
+    """The k-NN search of one database with preallocated buffers, for a match per frame.
+
+    Results are those of :func:`knn_match` with the same arguments. Create it once per flight
+    (it holds the database's arrays and O(trajectories) scratch) and call :meth:`match` with
+    the observed track so far.
+
+    Parameters
+    ----------
+    db : ReferenceDB
+    k, mode, out_of_range_pct, exclude
+        As :func:`knn_match`; validated here (UsageError / ValueError as there).
+    max_observed : int
+        Expected longest observation (buffers grow past it when needed).
+    parallel : bool or None
+        Force the parallel (True) or serial (False) search; None picks by the amount of work.
+    """
+
+    def __init__(self, db: ReferenceDB, k: int = config.KNN_K, mode: str = "positions",
+                 out_of_range_pct: float = config.KNN_OUT_OF_RANGE_PCT, exclude=None,
+                 max_observed: int = 128, parallel: bool | None = None):
+        self.k, excluded = _validate(db, k, mode, out_of_range_pct, exclude)
+        self.db = db
+        self.mode = mode
+        self.deltas = mode == "deltas"
+        self.pct = float(out_of_range_pct)
+        self.positions = db.positions
+        self.lengths = db.lengths
+        T = db.n_trajectories
+        self.active = np.ones(T, dtype=np.uint8)
+        self.active[excluded] = 0
+        self.parallel = parallel
+        self._prefix = None
+        self.ub = np.empty(T)
+        self.lbmin = np.empty(T)
+        self.no_screen = np.full(T, -np.inf)
+        self.best_d = np.empty(T)
+        self.best_s = np.empty(T, dtype=np.int64)
+        self.best_n = np.empty(T, dtype=np.int64)
+        self.taken = np.empty(T, dtype=np.uint8)
+        self.sel = np.empty(self.k, dtype=np.int64)
+        self.kbuf = np.empty(3 * self.k)
+        self._alloc(max(int(max_observed), 2))
+        #: the compared sequence of the last call (NaN elements zeroed), its flags and length
+        self.m = 0
+
+    def _alloc(self, n):
+        self.cap = n
+        self.q = np.zeros((n, 3))
+        self.valid = np.zeros(n, dtype=np.uint8)
+        self.cnt = np.zeros(n + 1, dtype=np.int64)
+        self.q_prefix = np.zeros((n + 1, 3))
+        self.inv = np.zeros(n + 1)
+        self.inv[1:] = 1.0 / np.arange(1, n + 1)
+
+    def _use_parallel(self, m):
+        if self.parallel is not None:
+            return bool(self.parallel)
+        return self.positions.shape[0] * (self.positions.shape[1] + m) >= PARALLEL_MIN_WORK
+
+    def prepare(self, observed: np.ndarray, n: int) -> int:
+        """Fill the compared sequence from the first n rows of ``observed`` (float64, (>=n, 3));
+        returns the number of finite elements."""
+        if n > self.cap:
+            self._alloc(max(n, 2 * self.cap))
+        self.m = _prepare_into(observed, n, self.deltas, self.q, self.valid, self.cnt, self.q_prefix)
+        return int(self.cnt[self.m])
+
+    def match(self, observed, n: int | None = None, hint=None) -> Matches:
+        """The k best trajectories for the first ``n`` observed positions (all when None).
+
+        ``hint`` is an optional Matches (e.g. the previous frame's): its trajectories at its
+        shifts give a starting upper bound that saves the first pass. The result does not depend
+        on it.
+
+        Raises ValueError when there is nothing to compare (as :func:`knn_match`).
+        """
+        obs = np.asarray(observed, dtype=np.float64)
+        if obs.ndim != 2 or obs.shape[1] != 3:
+            raise ValueError(f"observed must have shape (n, 3); got {obs.shape}")
+        n = obs.shape[0] if n is None else int(n)
+        if n > obs.shape[0]:
+            raise ValueError(f"n = {n} is more than the {obs.shape[0]} observed rows")
+        if self.deltas and n < 1:
+            n_valid = 0
+        else:
+            n_valid = self.prepare(obs, n)
+        if n_valid < 1:
+            raise ValueError(f"nothing to compare: no finite observed {'position' if not self.deltas else 'delta'}")
+        return self._search(n_valid, hint)
+
+    def _search(self, n_valid: int, hint=None) -> Matches:
+        m = self.m
+        q, valid, cnt, qp = self.q[:m], self.valid[:m], self.cnt[: m + 1], self.q_prefix[: m + 1]
+        use_lb = n_valid == m
+        if use_lb and not self.deltas:
+            if self._prefix is None:
+                self._prefix = self.db.prefix
+            prefix = self._prefix
+        else:
+            prefix = _NO_PREFIX
+        max_out = int(np.floor(self.pct / 100.0 * n_valid + 1e-9))
+        k = self.k
+        db, lengths, active = self.positions, self.lengths, self.active
+        par = self._use_parallel(m)
+        upper = np.inf
+        lbmin = self.no_screen
+        if use_lb and hint is not None and len(hint) >= k:
+            upper = _hint_upper(q, valid, cnt, db, lengths, active, self.deltas, max_out, m,
+                                np.asarray(hint.traj, dtype=np.int64), np.asarray(hint.shift, dtype=np.int64), k, self.kbuf)
+        if use_lb and not upper < np.inf:
+            (_pass1_parallel if par else _pass1_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, self.ub, self.lbmin)
+            upper = _kth_smallest(self.ub, k, self.kbuf)
+            lbmin = self.lbmin
+        (_pass2_parallel if par else _pass2_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, use_lb, upper, lbmin, self.best_d, self.best_s, self.best_n)
+        n_sel = _select(self.best_d, k, self.taken, self.sel)
+        sel = self.sel[:n_sel].copy()
+        return Matches(
+            traj=sel,
+            shift=self.best_s[sel],
+            distance=self.best_d[sel],
+            n_compared=self.best_n[sel],
+            ids=[self.db.ids[i] for i in sel],
+            mode=self.mode,
+        )
 
 
 def knn_match(
@@ -350,46 +624,11 @@ def knn_match(
         k < 1, k larger than the number of (non-excluded) trajectories, a bad mode or P_or.
     ValueError
         Observed array of the wrong shape or with fewer than one finite element to compare.
+
+    See Also
+    --------
+    KnnMatcher : the same search with buffers kept between calls (one per flight).
     """
-    if mode not in MODES:
-        raise UsageError(f"--mode must be one of {', '.join(MODES)}; got '{mode}'")
-    if not (0.0 <= float(out_of_range_pct) <= 100.0):
-        raise UsageError(f"--out-of-range must be between 0 and 100; got {out_of_range_pct}")
-    k = int(k)
-    n_traj = db.n_trajectories
-    if exclude is None:
-        excluded = _NO_EXCLUDE
-    else:
-        ex = np.asarray(exclude)
-        excluded = np.flatnonzero(ex) if ex.dtype == bool else np.unique(ex.astype(np.int64).ravel())
-        if len(excluded) and (excluded.min() < 0 or excluded.max() >= n_traj):
-            raise ValueError("exclude names a trajectory outside the database")
-    n_active = n_traj - len(excluded)
-    if k < 1:
-        raise UsageError(f"--k must be at least 1; got {k}")
-    if k > n_active:
-        raise UsageError(f"--k {k} is larger than the number of reference trajectories ({n_active})")
     obs = np.asarray(observed, dtype=np.float64)
-    if obs.ndim != 2 or obs.shape[1] != 3:
-        raise ValueError(f"observed must have shape (n, 3); got {obs.shape}")
-    deltas = mode == "deltas"
-    q = np.ascontiguousarray(obs[1:] - obs[:-1] if deltas else obs)
-    valid, cnt, q_clean, q_prefix = _prepare(q)
-    n_valid = int(cnt[-1])
-    if n_valid < 1:
-        raise ValueError(f"nothing to compare: no finite observed {'position' if mode == 'positions' else 'delta'}")
-    use_lb = n_valid == q.shape[0]
-    prefix = db.prefix if (use_lb and not deltas) else _NO_PREFIX
-    max_out = int(np.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
-    sel, best_d, best_s, best_n = _match_kernel(
-        q_clean, valid, cnt, q_prefix, db.positions, db.lengths, prefix, excluded, deltas, max_out, k, use_lb
-    )
-    sel = sel[sel >= 0]
-    return Matches(
-        traj=sel.copy(),
-        shift=best_s[sel].copy(),
-        distance=best_d[sel].copy(),
-        n_compared=best_n[sel].copy(),
-        ids=[db.ids[i] for i in sel],
-        mode=mode,
-    )
+    matcher = KnnMatcher(db, k, mode, out_of_range_pct, exclude, max_observed=max(obs.shape[0], 2) if obs.ndim == 2 else 2)
+    return matcher.match(obs)
