@@ -336,15 +336,23 @@ class _Runner:
         self.pparams = pparams
         self.min_observed = int(min_observed)
         self.track = np.full((ff.n_grid, 3), np.nan)
+        # what a real-time caller keeps for a flight: the predictor with its buffers
+        self.predictor = self.matcher = None
+        if self.db is not None:
+            from throwcli.predict import Predictor
+            from throwcli.stages.knn import KnnMatcher
+
+            self.predictor = Predictor(self.db, ff.flight.fps, pparams, max_observed=max(ff.n_grid, 2))
+            self.matcher = KnnMatcher(self.db, pparams.k, pparams.mode, pparams.out_of_range_pct, max_observed=max(ff.n_grid, 2))
 
     def reset(self) -> None:
         _reset(self.det)
         self.track[:] = np.nan
+        if self.predictor is not None:
+            self.predictor.reset()
 
     def frame(self, k: int, rec: Callable[[str, float], None] | None, with_knn: bool = False):
         """Detect (and predict) frame number ``ff.frames[k]``; ``rec(stage, ms)`` records."""
-        from throwcli.predict import knn_predict
-
         fr = self.ff.frames[k]
         left, right = self.ff.images[k]
         tm: dict[str, float] = {}
@@ -358,7 +366,7 @@ class _Runner:
         t2 = t3 = t1
         if self.db is not None and g + 1 >= self.min_observed and np.count_nonzero(np.all(np.isfinite(self.track[: g + 1]), axis=1)) >= 2:
             t2 = time.perf_counter_ns()
-            knn_predict(self.track[: g + 1], self.db, self.ff.flight.fps, self.pparams)
+            self.predictor.predict(self.track, g + 1, copy=False)
             t3 = time.perf_counter_ns()
             predicted = True
         if rec is not None:
@@ -376,12 +384,9 @@ class _Runner:
             if not ref:
                 rec("total", (t1 - t0) / 1e6 + (t3 - t2) / 1e6)
             if with_knn and predicted:
-                from throwcli.stages.knn import knn_match
-
-                p = self.pparams
                 t3 = time.perf_counter_ns()
                 try:
-                    knn_match(self.track[: g + 1], self.db, p.k, p.mode, p.out_of_range_pct)
+                    self.matcher.match(self.track, g + 1)
                     rec("knn", (time.perf_counter_ns() - t3) / 1e6)
                 except ValueError:
                     pass
