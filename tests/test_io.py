@@ -243,3 +243,15 @@ def test_cuda_backend_without_gpu_exit_2(tiny_flight, monkeypatch):
     r = run("detect", tiny_flight, "--backend", "cuda")
     assert r.exit_code == 2
     assert "needs numba-cuda and a usable NVIDIA GPU" in one_error_line(r)
+
+
+@pytest.mark.parametrize("name", ["sample_plain", "sample_clutter"])
+def test_bundled_flights_validate(name):
+    from conftest import REPO
+
+    fl = load_flight(REPO / "flights" / name)
+    assert fl.has_background and fl.truth is not None and fl.calibration.T_world_left is not None
+    assert all(e.status is None for e in fl.entries.values()), [e.message for e in fl.entries.values() if e.status]
+    assert fl.frames == list(fl.truth.frame)
+    left, right = fl.load_pair(fl.frames[-1])
+    assert left.shape == right.shape == (300, 300)

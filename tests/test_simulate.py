@@ -332,3 +332,18 @@ def test_cli_usage_errors(tmp_path):
     r = runner.invoke(app, ["simulate", str(tmp_path / "db"), "--flights", "0", "--db-size", "3"])
     assert r.exit_code == 0, r.output
     assert (tmp_path / "db" / "reference_db.csv").is_file()
+
+
+def test_generated_flight_loads_and_validates(tiny):
+    from throwcli.io.database import load_database
+    from throwcli.io.flight import load_flight
+
+    res = tiny[0]
+    fl = load_flight(res.flights[0])
+    assert fl.frames == list(range(TINY)) and fl.has_background and fl.truth is not None
+    assert all(e.status is None for e in fl.entries.values())
+    for f in fl.frames:
+        left, right = fl.load_pair(f)
+        assert left.shape == right.shape == (SUBIMAGE, SUBIMAGE)
+    db = load_database(res.db_path, fps=fl.fps)
+    assert db.positions.shape[0] == 4 and (db.lengths >= 55).all()

@@ -74,13 +74,15 @@ CROP_RADIUS_FRACTION: float = 0.3
 
 # --- Stereo consistency (beyond the thesis) ------------------------------------------------
 #: a detection pair is trusted when its triangulation residual is at most this (px) ...
-STEREO_MAX_RESIDUAL_PX: float = 2.5
+STEREO_MAX_RESIDUAL_PX: float = 1.0
 #: ... and both radii are within this fraction (+ pad px) of f R / Z at the triangulated depth
 STEREO_RADIUS_TOL: float = 0.15
 STEREO_RADIUS_PAD_PX: float = 1.0
 #: ... and it lies within this distance (m per frame since the last good one) of the track's
 #: prediction (the ball moves ~5 cm per frame; a good prediction misses by millimetres)
 TRACK_MAX_JUMP_M: float = 0.015
+#: the jump test needs a track fitted to at least this many good frames
+TRACK_MIN_POINTS: int = 4
 #: consecutive consistent-but-off-track frames after which the track is started again
 TRACK_RESET_FRAMES: int = 2
 #: distinct candidate circles per image searched when the first pair is not consistent

@@ -101,19 +101,14 @@ class CpuImpl(_Base):
         bgs = self.det.backgrounds
         mode = self.params.background_mode
         gate = bgs is not None and mode in ("gate", "subtract-gate")
+        # the foreground gate and the annulus run per image inside Canny's parallel region
+        # (the same kernels, in the same order, as gate_edges_pair then annulus_gate_pair)
         edges, points, npts = edges_pair(
             self.stack, None if mode == "gate" else bgs, self.offsets, self.lows, self.highs, auto, self.ws,
             auto_params=self.gate_auto if mode == "gate" and bgs is not None else None,
+            gate=(bgs, self.offsets, config.GATE_TAU, config.GATE_BAND_PX, self.masks) if gate else None,
+            annulus=gates,
         )
-        if gate:
-            from throwcli.stages.background import gate_edges_pair
-
-            gate_edges_pair(self.stack, bgs, self.offsets, edges, points, npts,
-                            config.GATE_TAU, config.GATE_BAND_PX, self.masks)
-        if gates is not None:
-            from throwcli.stages.roi import annulus_gate_pair
-
-            annulus_gate_pair(points, npts, edges, gates)
         lows, highs = self.ws.used[:2, 0], self.ws.used[:2, 1]
         t2 = time.perf_counter_ns()
         self.edges = edges
@@ -132,12 +127,13 @@ class CpuImpl(_Base):
     def _fit(self, edges, points, npts, windows):
         p = self.params
         if p.detector == "ransac":
-            from throwcli.stages.ransac import fits_from_out, ransac_pair
+            from throwcli.stages.ransac import fits_from_out, ransac_pair_prepared
 
-            ransac_pair(
-                points, npts, edges, self.rmins, self.rmaxs, trials=p.trials,
-                seed=frame_seed(p.seed, self.det.current_frame), inlier_tol=p.inlier_tol,
-                draw=p.circle_draw, refine=p.refine, out=self.fit_out, workspace=self.ransac_ws,
+            # the Canny workspace's arrays are valid by construction: skip ransac_pair's checks
+            ransac_pair_prepared(
+                points, npts, self.shape, self.rmins, self.rmaxs, p.trials,
+                frame_seed(p.seed, self.det.current_frame), p.inlier_tol, p.circle_draw, p.refine,
+                self.fit_out, self.ransac_ws,
             )
             return tuple(fits_from_out(self.fit_out))
         from throwcli.stages.hough import hough_circle

@@ -151,7 +151,7 @@ class FrameDetector:
         self.backgrounds = flight.backgrounds() if params.background else None
         self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
         self._impl = None  # built lazily at the first frame size
-        self._pred = None  # this frame's track prediction (X_left, gap) or None
+        self._pred = None  # this frame's track prediction (X_left, gap, points) or None
         self._off_track = 0  # consecutive frames whose consistent pair left the track
         self.current_frame = 0
 
@@ -167,7 +167,7 @@ class FrameDetector:
         self._pred = pred
         calib = self.flight.calibration
         if pred is not None:
-            X, gap = pred
+            X, gap, _ = pred
             unc = None
             frac = config.RADIUS_WINDOW_FRACTION
         elif config.CROP_PRIOR_PX > 0:
@@ -225,7 +225,8 @@ class FrameDetector:
     def _predict_left(self, frame: int):
         """Where the ball should be: quadratic (or linear) extrapolation of recent positions.
 
-        Returns (X_left, frames since the last good one) or None without recent history.
+        Returns (X_left, frames since the last good one, positions used) or None without
+        recent history.
         """
         last = self.history[-config.PREDICT_POINTS:]
         if not last or frame - last[-1][0] > config.GATE_MAX_GAP:
@@ -241,7 +242,7 @@ class FrameDetector:
         Xm = X.mean(axis=0)
         dt = f - tm
         slope = (dt @ (X - Xm)) / (dt @ dt)
-        return Xm + slope * (frame - tm), int(frame - f[-1])
+        return Xm + slope * (frame - tm), int(frame - f[-1]), len(h)
 
     def thresholds(self, frame: int) -> tuple[float, float] | None:
         """Fixed or light-profile thresholds; None means automatic per image."""
@@ -345,9 +346,10 @@ class FrameDetector:
             r_exp = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
             if abs(r - r_exp) > config.STEREO_RADIUS_TOL * r_exp + config.STEREO_RADIUS_PAD_PX:
                 return _INCONSISTENT
-        if self._pred is not None:
-            # a ball cannot jump: stay near where the track says it is
-            X_pred, gap = self._pred
+        if self._pred is not None and self._pred[2] >= config.TRACK_MIN_POINTS:
+            # a ball cannot jump: stay near where the track says it is (once the track rests
+            # on enough frames that one bad early frame cannot steer it)
+            X_pred, gap, _ = self._pred
             if np.linalg.norm(Xl - X_pred) > config.TRACK_MAX_JUMP_M * gap:
                 return _OFF_TRACK
         return _CONSISTENT

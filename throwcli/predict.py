@@ -672,6 +672,12 @@ def predict_progressive(obs: Observation, db: ReferenceDB, params: PredictParams
     cnt = np.cumsum(valid)
     counts = list(range(params.min_observed, N + 1))
     predictor = Predictor(db, fps, params, max_observed=N)
+    # a live system compiles (or loads its JIT cache) before the ball is thrown: warm up on
+    # the first usable count so that the measured compute times are per-frame costs only
+    n_warm = next((n for n in counts if cnt[n - 1] >= 2), None)
+    if n_warm is not None:
+        predictor.predict(obs.positions, n_warm, end_index=N - 1)
+        predictor.reset()
     for j, n in enumerate(counts):
         if progress is not None:
             progress(j, len(counts))

@@ -130,7 +130,9 @@ def _gate_points(src, bg, xo, yo, tau9, points, n, mask, edges, band):
     """Keep edge points with both a changed and an unchanged pixel within ``band`` px.
 
     Compacts ``points[:n]`` in place (raster order is preserved) and clears the dropped
-    pixels in ``edges``; returns the new count.
+    pixels in ``edges``; returns the new count. The memoised test of :func:`_changed` is
+    written out here: a call per neighbour passed three arrays, and their reference-count
+    round trips cost about four times the test itself.
     """
     h, w = mask.shape
     mask[:, :] = 0
@@ -148,7 +150,17 @@ def _gate_points(src, bg, xo, yo, tau9, points, n, mask, edges, band):
                 xx = x + dx
                 if xx < 0 or xx >= w:
                     continue
-                if _changed(src, bg, xo, yo, tau9, mask, yy, xx):
+                m = mask[yy, xx]
+                if m == 0:
+                    s = 0
+                    for dr in range(-1, 2):
+                        rr = min(max(yy + dr, 0), h - 1)
+                        for dc in range(-1, 2):
+                            cc = min(max(xx + dc, 0), w - 1)
+                            s += np.int32(src[rr, cc]) - np.int32(bg[yo + rr, xo + cc])
+                    m = 2 if abs(s) > tau9 else 1
+                    mask[yy, xx] = m
+                if m == 2:
                     fg = True
                 else:
                     un = True

@@ -46,7 +46,8 @@ import numpy as np
 from numba import njit, prange
 
 from throwcli import config
-from throwcli.stages.background import _subtract_row, check_offsets
+from throwcli.stages.background import _gate_points, _subtract_row, check_offsets
+from throwcli.stages.roi import _annulus_filter
 
 #: tan(22.5 deg) in Q15, OpenCV's TG22.
 _TG22 = 13573
@@ -209,29 +210,48 @@ def _nms_row(mp, ma, mn, gx, gy, lo2, hi2, maprow, queue, qn, pbase):
 @njit(cache=True, nogil=True)
 def _nms_row_mag(mp, ma, mn, gx, gy, maprow, out):
     """NMS of one row keeping |G|^2 of the local maxima (0 elsewhere); for auto mode,
-    where the thresholds are known only after the whole |G| histogram. ``maprow`` is
-    scratch (overwritten later by the classification)."""
-    _nms_map_row(mp, ma, mn, gx, gy, 0, _INT32_MAX, maprow)
+    where the thresholds are known only after the whole |G| histogram.
+
+    The same sector test as :func:`_nms_map_row` with ``low = 0`` (a local maximum needs
+    ``|G|^2 > 0``), written straight to ``out`` instead of through a map row and a
+    second pass. ``maprow`` is not used (kept for the callers' signature).
+    """
     w = gx.shape[0]
     for j in range(w):
-        out[j] = ma[j + 1] if maprow[j + 1] != 0 else np.int32(0)
+        m = ma[j + 1]
+        xs = gx[j]
+        ys = gy[j]
+        x = np.int32(abs(xs))
+        y = np.int32(abs(ys)) << 15
+        tg22x = x * np.int32(_TG22)
+        tg67x = tg22x + (x << 16)
+        horiz = y < tg22x
+        vert = y > tg67x
+        pos = (xs ^ ys) >= 0
+        d_a = mp[j] if pos else mp[j + 2]
+        d_b = mn[j + 2] if pos else mn[j]
+        a = ma[j] if horiz else (mp[j + 1] if vert else d_a)
+        b = ma[j + 2] if horiz else (mn[j + 1] if vert else d_b)
+        tie = np.int32(1) if (horiz or vert) else np.int32(0)
+        keep = (m > a) & (m > b - tie) & (m > 0)
+        out[j] = m if keep else np.int32(0)
 
 
 @njit(cache=True, nogil=True)
 def _hist_row(mag, tmpv, hist):
     """Add one padded |G|^2 row to the integer-|G| histogram ``hist`` (4, N_BINS).
 
-    floor(sqrt) is taken vectorised in float32 and corrected to the exact integer square
-    root; four interleaved sub-histograms keep consecutive increments of one busy bin
+    floor(sqrt) is taken vectorised in float32, which is the exact integer square root in
+    this range; four interleaved sub-histograms keep consecutive increments of one busy bin
     from waiting on each other (they are summed when the thresholds are derived).
     """
     w = mag.shape[0] - 2
     for j in range(w):
-        m = mag[j + 1]
-        v = np.int32(math.sqrt(np.float32(m)))
-        v -= np.int32(v * v > m)
-        v += np.int32((v + 1) * (v + 1) <= m)
-        tmpv[j] = v
+        # exact without a correction: |G|^2 <= 2 * 1020^2 < 2^22 is exact in float32, and
+        # for k = isqrt(m) < 2896 the correctly rounded root stays in [k, k + 1): the root
+        # of a non-square lies below k + 1 by more than 1 / (2 (k + 1)), above half an ulp
+        # (an exhaustive check over every m < 2^22 agrees)
+        tmpv[j] = np.int32(math.sqrt(np.float32(mag[j + 1])))
     j = 0
     while j + 4 <= w:
         hist[0, tmpv[j]] += 1
@@ -246,13 +266,19 @@ def _hist_row(mag, tmpv, hist):
 
 @njit(cache=True, nogil=True)
 def _classify_row(nmsmag, lo2, hi2, maprow, queue, qn, pbase):
-    """Thresholds applied to the auto-mode NMS row; the same output as :func:`_nms_row`."""
+    """Thresholds applied to the auto-mode NMS row; the same output as :func:`_nms_row`
+    (rows without a strong pixel skip the queueing scan)."""
     w = nmsmag.shape[0]
     lo = np.int32(lo2)
     hi = np.int32(hi2)
+    n_strong = 0
     for j in range(w):
         m = nmsmag[j]
-        maprow[j + 1] = np.uint8(1 + (m > hi)) if m > lo else np.uint8(0)
+        v = np.uint8(1 + (m > hi)) if m > lo else np.uint8(0)
+        maprow[j + 1] = v
+        n_strong += v >> 1
+    if n_strong == 0:
+        return qn
     return _push_strong(maprow, w, queue, qn, pbase)
 
 
@@ -519,31 +545,52 @@ def _band_task(t, nb, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf
                       r0 * w, nmsmag[k], hist[t], hrow[t])
 
 
+@njit(cache=True, nogil=True)
+def _post_gates(k, gate_on, gsubs, gbgl, gbgr, goffs, tau9, gband, gmasks, ann_on, gates,
+                edges, points, n):
+    """The edge gates of image ``k`` after its Canny, in the order the pipeline applies
+    them: the background-change boundary (:func:`~throwcli.stages.background._gate_points`),
+    then the predicted annulus (:func:`~throwcli.stages.roi._annulus_filter`)."""
+    if gate_on:
+        bg = gbgl if k == 0 else gbgr
+        n = _gate_points(gsubs[k], bg, goffs[k, 0], goffs[k, 1], tau9, points[k], n,
+                         gmasks[k], edges[k], gband)
+    if ann_on and gates[k, 3] > 0.0:
+        n = _annulus_filter(points[k], n, edges[k], gates[k, 0], gates[k, 1], gates[k, 2],
+                            gates[k, 3])
+    return n
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _run(n_img, nb, subs, bgl, bgr, offsets, use_bg, auto, auto_params, lows, highs,
          subbuf, blurbuf, gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, histsum,
-         strong, tmp, cnt, edges, points, n_points, used):
-    """Background subtraction + Canny for ``n_img`` images (thesis 3.4, 3.5).
+         strong, tmp, cnt, edges, points, n_points, used,
+         gate_on, gbgl, gbgr, goffs, tau9, gband, gmasks, ann_on, gates):
+    """Background subtraction + Canny for ``n_img`` images (thesis 3.4, 3.5), then the
+    optional edge gates of the pipeline per image (``gate_on``, ``ann_on``).
 
     One parallel region over the images when each image is one band; otherwise a region
-    over (image, band) tasks and a second over images for the serial hysteresis.
+    over (image, band) tasks and a second over images for the serial hysteresis. The
+    gates run in the images' iterations: each touches only its own image's rows.
     """
     h, w = subs.shape[1], subs.shape[2]
     if nb == 1:
         for k in prange(n_img):
             _band_task(k, 1, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf,
                        blurbuf, gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, strong)
-            n_points[k] = _finish(k, 1, h, w, auto, auto_params, lows, highs, mapp, queue,
-                                  strong, nmsmag, hist, histsum, tmp, cnt, edges, points,
-                                  used)
+            n = _finish(k, 1, h, w, auto, auto_params, lows, highs, mapp, queue,
+                        strong, nmsmag, hist, histsum, tmp, cnt, edges, points, used)
+            n_points[k] = _post_gates(k, gate_on, subs, gbgl, gbgr, goffs, tau9, gband, gmasks,
+                                      ann_on, gates, edges, points, n)
     else:
         for t in prange(n_img * nb):
             _band_task(t, nb, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf,
                        blurbuf, gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, strong)
         for k in prange(n_img):
-            n_points[k] = _finish(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue,
-                                  strong, nmsmag, hist, histsum, tmp, cnt, edges, points,
-                                  used)
+            n = _finish(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue,
+                        strong, nmsmag, hist, histsum, tmp, cnt, edges, points, used)
+            n_points[k] = _post_gates(k, gate_on, subs, gbgl, gbgr, goffs, tau9, gband, gmasks,
+                                      ann_on, gates, edges, points, n)
 
 
 # ----------------------------------------------------------------------------------------
@@ -680,6 +727,8 @@ class CannyWorkspace:
         self.used = np.zeros((n, 2), np.float64)
         self._dummy_bg = np.zeros((1, 1), np.uint8)
         self._zero_offsets = np.zeros((n, 2), np.int64)
+        self._dummy_masks = np.zeros((n, 1, 1), np.uint8)
+        self._no_gates = np.zeros((n, 4), np.float64)
 
     #: fixed number of bands per image (tests use it to show bands do not change results)
     force_bands: int | None = None
@@ -696,6 +745,21 @@ def _auto_params(percentile, factor, ratio, floor, noise_factor) -> np.ndarray:
     p = np.array([percentile, factor, ratio, floor, noise_factor], dtype=np.float64)
     if not np.all(np.isfinite(p)) or not (0.0 < p[0] <= 100.0) or np.any(p[1:] < 0):
         raise ValueError(f"invalid automatic-threshold parameters {p.tolist()}")
+    return p
+
+
+_AUTO_CACHE: dict = {}
+
+
+def _auto_params_cached(values) -> np.ndarray:
+    """:func:`_auto_params` memoised on the values (the per-frame path validates a tuple
+    once per flight, not every frame); the array is shared: callers must not modify it."""
+    key = tuple(float(v) for v in values)
+    p = _AUTO_CACHE.get(key)
+    if p is None:
+        if len(_AUTO_CACHE) > 64:
+            _AUTO_CACHE.clear()
+        p = _AUTO_CACHE[key] = _auto_params(*key)
     return p
 
 
@@ -735,12 +799,15 @@ def _check_workspace(ws, h, w, n) -> CannyWorkspace:
     return ws
 
 
-def _call_run(ws, n, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, params):
+def _call_run(ws, n, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, params, post=None):
     nb = ws.bands_for(n)
+    if post is None:
+        post = (False, ws._dummy_bg, ws._dummy_bg, ws._zero_offsets, 0, 0, ws._dummy_masks,
+                False, ws._no_gates)
     _run(n, nb, subs, bgl, bgr, offsets, use_bg, auto, params, lows, highs, ws.subbuf,
          ws.blurbuf, ws.gxr, ws.gyr, ws.magr, ws.tops, ws.mapp, ws.queue, ws.nmsmag,
          ws.hist, ws.hrow, ws.histsum, ws.strong, ws.tmp, ws.cnt, ws.edges, ws.points,
-         ws.n_points, ws.used)
+         ws.n_points, ws.used, *post)
 
 
 def canny(image, low=None, high=None, *, auto=False, workspace=None,
@@ -784,7 +851,8 @@ def canny(image, low=None, high=None, *, auto=False, workspace=None,
     return CannyResult(edges, points, float(ws.used[0, 0]), float(ws.used[0, 1]))
 
 
-def edges_pair(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_params=None):
+def edges_pair(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_params=None,
+               gate=None, annulus=None):
     """Background subtraction + Canny of a stereo pair in one parallel region.
 
     Parameters
@@ -801,6 +869,16 @@ def edges_pair(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_pa
         Automatic thresholds per image.
     workspace : CannyWorkspace
         Created for (h, w) with n_images >= 2.
+    auto_params : sequence of 5 floats, optional
+        As :func:`canny`.
+    gate : tuple, optional
+        ``(backgrounds, offsets, tau, band, masks)``: afterwards keep only the edges on the
+        boundary of the changed region, exactly as
+        :func:`~throwcli.stages.background.gate_edges_pair` with these arguments (``subs``
+        being the unsubtracted images), inside the same parallel region.
+    annulus : (2, 4) float64, optional
+        Then drop the points outside each image's annulus, exactly as
+        :func:`~throwcli.stages.roi.annulus_gate_pair` with these gates.
 
     Returns
     -------
@@ -847,11 +925,50 @@ def edges_pair(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_pa
     highs = np.asarray(highs, np.float64).reshape(-1)
     if lows.shape != (2,) or highs.shape != (2,):
         raise ValueError("lows and highs must have two entries (left, right)")
-    lh = np.array([_check_thresholds(lows[k], highs[k]) for k in range(2)])
-    params = _default_auto_params() if auto_params is None else _auto_params(*auto_params)
-    _call_run(ws, 2, subs, bgl, bgr, offs_i, use_bg, bool(auto),
-              np.ascontiguousarray(lh[:, 0]), np.ascontiguousarray(lh[:, 1]), params)
+    if auto:
+        # the thresholds are not used: skip their per-frame checks
+        lo_a, hi_a = lows, highs
+    else:
+        lh = np.array([_check_thresholds(lows[k], highs[k]) for k in range(2)])
+        lo_a, hi_a = np.ascontiguousarray(lh[:, 0]), np.ascontiguousarray(lh[:, 1])
+    params = _auto_params_cached(
+        (config.AUTO_PERCENTILE, config.AUTO_HIGH_FACTOR, config.AUTO_LOW_RATIO,
+         config.AUTO_HIGH_FLOOR, config.AUTO_NOISE_FACTOR) if auto_params is None else auto_params)
+    post = None
+    if gate is not None or annulus is not None:
+        post = _post_args(ws, subs, gate, annulus)
+    _call_run(ws, 2, subs, bgl, bgr, offs_i, use_bg, bool(auto), lo_a, hi_a, params, post)
     return ws.edges[:2], ws.points[:2], ws.n_points[:2]
+
+
+def _post_args(ws, subs, gate, annulus):
+    """Validated kernel arguments of the optional edge gates of :func:`edges_pair`."""
+    h, w = subs.shape[1], subs.shape[2]
+    if gate is not None:
+        bgs, goffs, tau, band, masks = gate
+        goffs = np.ascontiguousarray(goffs, dtype=np.int64)
+        if goffs.shape != (2, 2):
+            raise ValueError(f"gate offsets must have shape (2, 2), got {goffs.shape}")
+        gbgl = np.ascontiguousarray(bgs[0])
+        gbgr = np.ascontiguousarray(bgs[1])
+        for k, b in enumerate((gbgl, gbgr)):
+            if b.ndim != 2 or b.dtype != np.uint8:
+                raise ValueError(f"background {k} must be a 2-D uint8 array, got {b.ndim}-D {b.dtype}")
+            check_offsets((h, w), b.shape, goffs[k, 0], goffs[k, 1])
+        if not (isinstance(masks, np.ndarray) and masks.dtype == np.uint8 and masks.ndim == 3
+                and masks.shape[0] >= 2 and masks.shape[1:] == (h, w) and masks.flags.c_contiguous):
+            raise ValueError(f"gate masks must be a C-contiguous (2, {h}, {w}) uint8 array")
+        gate_args = (True, gbgl, gbgr, goffs, int(round(9 * tau)), int(band), masks)
+    else:
+        gate_args = (False, ws._dummy_bg, ws._dummy_bg, ws._zero_offsets, 0, 0, ws._dummy_masks)
+    if annulus is not None:
+        g = np.ascontiguousarray(annulus, dtype=np.float64)
+        if g.shape != (2, 4):
+            raise ValueError(f"gates must be (2, 4), got {g.shape}")
+        ann_args = (True, g)
+    else:
+        ann_args = (False, ws._no_gates)
+    return gate_args + ann_args
 
 
 # ---- sub-steps (thin wrappers over the same kernels, for tests and benchmarks) ----------

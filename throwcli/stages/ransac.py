@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -121,10 +122,68 @@ def window_status(n, rmin, rmax, h, w):
     return STATUS_OK, min(rmax, limit)
 
 
+@njit(cache=True, inline="always")
+def _setup_image(i, points, n_points, rmins, rmaxs, tol_k, mask, stamp, out):
+    """Status and usable rmax of image ``i`` in ``out[i]``; its edges painted when ok."""
+    h = mask.shape[1]
+    w = mask.shape[2]
+    st, rmax_i = window_status(n_points[i], rmins[i], rmaxs[i], h, w)
+    out[i, 0] = np.nan
+    out[i, 1] = np.nan
+    out[i, 2] = rmax_i  # the usable rmax until the result overwrites it
+    out[i, 3] = 0.0
+    out[i, 4] = st
+    if st == STATUS_OK:
+        paint_edges(points[i], n_points[i], mask[i], stamp, tol_k)
+
+
+@njit(cache=True, inline="always")
+def _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out):
+    """Inlier count of trial ``t`` of image ``i`` (thesis 3.7.2-3.7.4); -1 when dropped.
+    Inlined into the trial loops (Numba IR inlining: no call, no reference counting),
+    so the method branch stays next to the Pythagoras loop, which LLVM then keeps tight
+    (measured ~2x faster than calling count_circle_hits)."""
+    if out[i, 4] != STATUS_OK:
+        return np.int32(-1)
+    cx, cy, r, ok = trial_circle(points[i], n_points[i], keys[i], t)
+    if not ok or r < rmins[i] or r > out[i, 2]:
+        return np.int32(-1)
+    if method == DRAW_TRIG:
+        return np.int32(count_hits_trig(cx, cy, r, mask[i], stamp))
+    return np.int32(count_hits_pythagoras(cx, cy, r, mask[i], stamp))
+
+
+@njit(cache=True, inline="always")
+def _finish_image(i, points, n_points, keys, trials, refine, band, passes, iters, max_shift,
+                  min_support, scores, out):
+    """The winner of image ``i`` (most inliers, ties to the lowest trial), refined."""
+    if out[i, 4] != STATUS_OK:
+        out[i, 2] = np.nan
+        return
+    best = -1
+    bt = -1
+    for t in range(trials):
+        s = scores[i * trials + t]
+        if s > best:
+            best = s
+            bt = t
+    if best < min_support:
+        out[i, 2] = np.nan
+        out[i, 4] = STATUS_NONE
+        return
+    cx, cy, r, ok = trial_circle(points[i], n_points[i], keys[i], bt)
+    if refine:
+        cx, cy, r, ok = refine_circle(points[i], n_points[i], cx, cy, r, band, passes, iters, max_shift)
+    out[i, 0] = cx
+    out[i, 1] = cy
+    out[i, 2] = r
+    out[i, 3] = best
+
+
 @njit(cache=True, parallel=True)
 def ransac_kernel(
     points, n_points, rmins, rmaxs, keys, trials, tol_k, method, refine,
-    band, passes, iters, max_shift, min_support, mask, stamp, scores, out,
+    band, passes, iters, max_shift, min_support, mask, stamp, scores, out, per_image=False,
 ):
     """RANSAC for ``m`` images at once (thesis 3.7; m = 2: a stereo pair).
 
@@ -132,57 +191,30 @@ def ransac_kernel(
     ``keys (m,)`` uint64 stream keys, ``mask (m, h, w)`` int32 stamp masks, ``scores
     (m * trials,)`` int32 (trial inliers, -1 dropped), ``out (m, 5)`` float64 rows
     ``x, y, r, score, status code``.
+
+    ``per_image``: one parallel iteration per image doing its painting, trials, winner and
+    refinement (when there are no more threads than images: the serial set-up and
+    refinement then run in parallel too); otherwise one iteration per trial. Each trial's
+    score is the same either way, so is the result.
     """
     m = points.shape[0]
-    h = mask.shape[1]
-    w = mask.shape[2]
+    if per_image:
+        for i in prange(m):
+            _setup_image(i, points, n_points, rmins, rmaxs, tol_k, mask, stamp, out)
+            for t in range(trials):
+                scores[i * trials + t] = _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out)
+            _finish_image(i, points, n_points, keys, trials, refine, band, passes, iters, max_shift,
+                          min_support, scores, out)
+        return
     for i in range(m):
-        st, rmax_i = window_status(n_points[i], rmins[i], rmaxs[i], h, w)
-        out[i, 0] = np.nan
-        out[i, 1] = np.nan
-        out[i, 2] = rmax_i  # the usable rmax until the result overwrites it
-        out[i, 3] = 0.0
-        out[i, 4] = st
-        if st == STATUS_OK:
-            paint_edges(points[i], n_points[i], mask[i], stamp, tol_k)
+        _setup_image(i, points, n_points, rmins, rmaxs, tol_k, mask, stamp, out)
     for it in prange(m * trials):
         i = it // trials
         t = it - i * trials
-        if out[i, 4] != STATUS_OK:
-            scores[it] = -1
-            continue
-        cx, cy, r, ok = trial_circle(points[i], n_points[i], keys[i], t)
-        if not ok or r < rmins[i] or r > out[i, 2]:
-            scores[it] = -1
-            continue
-        # the method branch sits here, not in a callee: Numba/LLVM then keeps the
-        # Pythagoras loop tight (measured ~2x faster than calling count_circle_hits)
-        if method == DRAW_TRIG:
-            scores[it] = count_hits_trig(cx, cy, r, mask[i], stamp)
-        else:
-            scores[it] = count_hits_pythagoras(cx, cy, r, mask[i], stamp)
+        scores[it] = _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out)
     for i in range(m):
-        if out[i, 4] != STATUS_OK:
-            out[i, 2] = np.nan
-            continue
-        best = -1
-        bt = -1
-        for t in range(trials):
-            s = scores[i * trials + t]
-            if s > best:
-                best = s
-                bt = t
-        if best < min_support:
-            out[i, 2] = np.nan
-            out[i, 4] = STATUS_NONE
-            continue
-        cx, cy, r, ok = trial_circle(points[i], n_points[i], keys[i], bt)
-        if refine:
-            cx, cy, r, ok = refine_circle(points[i], n_points[i], cx, cy, r, band, passes, iters, max_shift)
-        out[i, 0] = cx
-        out[i, 1] = cy
-        out[i, 2] = r
-        out[i, 3] = best
+        _finish_image(i, points, n_points, keys, trials, refine, band, passes, iters, max_shift,
+                      min_support, scores, out)
 
 
 def inlier_radius(inlier_tol: float) -> int:
@@ -204,6 +236,7 @@ class RansacWorkspace:
         self.images = int(images)
         self.mask = np.zeros((self.images, *self.shape), np.int32)
         self.scores = np.empty(self.images * max(1, int(trials)), np.int32)
+        self.keys = np.zeros(self.images, np.uint64)
         self.stamp = 0
 
     def ensure(self, shape: tuple[int, int], trials: int, images: int) -> None:
@@ -236,14 +269,26 @@ def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, 
     ws = workspace if workspace is not None else RansacWorkspace(shape, trials, m)
     ws.ensure(shape, trials, m)
     s = seed_to_u64(seed)
-    keys = np.array([stream_key(s, np.uint64(st)) for st in streams], dtype=np.uint64)
+    keys = ws.keys[:m]
+    if streams is None:
+        _fill_keys(s, keys)  # streams 0..m-1
+    else:
+        keys[:] = [stream_key(s, np.uint64(st)) for st in streams]
     ransac_kernel(
         points, n_points, rmins, rmaxs, keys, trials, k, method, bool(refine),
         float(config.CIRCLE_REFINE_BAND_PX), int(config.CIRCLE_REFINE_PASSES),
         int(config.RANSAC_REFINE_ITERS), float(config.CIRCLE_REFINE_MAX_SHIFT_PX),
         int(config.CIRCLE_MIN_SUPPORT), ws.mask[:m], np.int32(ws.next_stamp()), ws.scores, out,
+        numba.get_num_threads() <= m,
     )
     return out
+
+
+@njit(cache=True)
+def _fill_keys(seed, keys):
+    """The stream keys of streams ``0 .. len(keys) - 1``."""
+    for i in range(keys.shape[0]):
+        keys[i] = stream_key(seed, np.uint64(i))
 
 
 def fits_from_out(out: np.ndarray) -> list[CircleFit]:
@@ -392,8 +437,19 @@ def ransac_pair(
         out = np.empty((m, 5), np.float64)
     elif out.shape != (m, 5) or out.dtype != np.float64 or not out.flags.c_contiguous:
         raise ValueError(f"out must be a C-contiguous ({m}, 5) float64 array")
-    _run(pts, npts, e.shape[1:], lo, hi, trials, seed, inlier_tol, draw, refine, tuple(range(m)), out, workspace)
+    _run(pts, npts, e.shape[1:], lo, hi, trials, seed, inlier_tol, draw, refine, None, out, workspace)
     return out
+
+
+def ransac_pair_prepared(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, out, workspace):
+    """:func:`ransac_pair` without its input checks, for the per-frame pipeline.
+
+    ``points (2, N, 2)`` C-contiguous int32 inside ``shape``, ``n_points (2,)`` int64 in
+    ``[0, N]``, ``rmins/rmaxs (2,)`` float64 and ``out (2, 5)`` C-contiguous float64 as
+    the Canny stage and :class:`~throwcli.detect_impl.CpuImpl` make them; the result is
+    exactly :func:`ransac_pair`'s.
+    """
+    return _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, None, out, workspace)
 
 
 # --- candidates for stereo-consistent acquisition (beyond the thesis) -----------------------
