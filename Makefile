@@ -8,7 +8,7 @@ SAMPLE ?= flights/sample_plain
 DB     ?= reference_db/reference_db.csv
 PYTEST_ARGS ?=
 
-.PHONY: venv demo test test-fast smoke bench clean
+.PHONY: venv demo test test-fast smoke bench clean clean-cache
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,5 +36,9 @@ smoke: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/throwcli bench $(SAMPLE) --out results/bench
 
-clean:
+# Numba checks a cached kernel against its own file only: clear after editing helpers
+clean-cache:
+	find throwcli -name '*.nbi' -delete -o -name '*.nbc' -delete
+
+clean: clean-cache
 	rm -rf $(VENV) results .pytest_cache

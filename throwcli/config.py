@@ -160,7 +160,7 @@ class DetectParams:
     refine: bool = True
     sphere_bias: bool = True
     track_gate: bool = True
-    stereo_check: bool = True
+    stereo_check: str = "auto"  # auto | reject | prefer | off (see pipeline.STEREO_CHECKS)
     backend: str = DEFAULT_BACKEND
 
 # --- prediction, smoothing, evaluation (throwcli.predict, stages.knn, stages.smoothing) ---

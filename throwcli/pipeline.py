@@ -32,6 +32,9 @@ INPUT_STATUSES = {
     "unreadable", "outside_background",
 }
 STAGES = ("prepare", "background", "canny", "circles", "triangulate")
+#: --stereo-check: reject unconfirmed pairs, prefer confirmed candidates but report the rest,
+#: or off; auto = prefer with the background images, reject without
+STEREO_CHECKS = ("auto", "reject", "prefer", "off")
 # verdicts of FrameDetector._consistent
 _CONSISTENT, _OFF_TRACK, _INCONSISTENT = 0, 1, 2
 
@@ -142,13 +145,19 @@ class FrameDetector:
         self.flight = flight
         if backend == "opencv":
             # the reference stays a plain OpenCV pipeline: no gate, no stereo check
-            params = DetectParams(**{**params.__dict__, "track_gate": False, "stereo_check": False})
+            params = DetectParams(**{**params.__dict__, "track_gate": False, "stereo_check": "off"})
         self.params = params
         self.backend = backend
         self.rig = StereoRig(flight.calibration)
         self.method = METHODS.index("dlt")
         self.ball_radius = flight.settings.ball_radius_m
         self.backgrounds = flight.backgrounds() if params.background else None
+        if params.stereo_check not in STEREO_CHECKS:
+            raise UsageError(f"--stereo-check must be one of {', '.join(STEREO_CHECKS)}; got '{params.stereo_check}'")
+        # with the background the gated edges are reliable, so an unconfirmed pair is still
+        # the best answer; without it clutter makes unconfirmed pairs mostly wrong
+        self.check_mode = params.stereo_check if params.stereo_check != "auto" else (
+            "prefer" if self.backgrounds is not None else "reject")
         self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
         self._impl = None  # built lazily at the first frame size
         self._pred = None  # this frame's track prediction (X_left, gap, points) or None
@@ -274,7 +283,7 @@ class FrameDetector:
         res.thresholds = used_th
         t1 = time.perf_counter_ns()
         sol = self._solve(fits, e) if fits[0].ok and fits[1].ok else None
-        if self.params.stereo_check and (sol is None or sol[1] != _CONSISTENT):
+        if self.check_mode != "off" and (sol is None or sol[1] != _CONSISTENT):
             # inconsistent or missing: search the detectors' other candidates for a pair
             # that the stereo geometry and the ball's known size agree on
             alt = self._acquire(e)
@@ -297,25 +306,28 @@ class FrameDetector:
             return res
         out, verdict = sol
         res.residual = float(out[6])
-        if self.params.stereo_check and verdict == _OFF_TRACK:
+        check = self.check_mode
+        if check != "off" and verdict == _OFF_TRACK:
             # geometry agrees but the track does not: after a few such frames the track,
             # not the detection, is what is wrong, so start it again from here
             self._off_track += 1
             if self._off_track >= config.TRACK_RESET_FRAMES:
                 self.history.clear()
                 verdict = _CONSISTENT
-            else:
+            elif check == "reject":
                 res.status = "off_track"
                 self._record_timing(timings, "total", t0)
                 return res
-        if self.params.stereo_check and verdict != _CONSISTENT:
+        if check == "reject" and verdict != _CONSISTENT:
             res.status = "stereo_mismatch"
             self._record_timing(timings, "total", t0)
             return res
-        self._off_track = 0
         res.X_left = out[0:3].copy()
         res.X_world = out[3:6].copy() if self.rig.has_world else res.X_left.copy()
-        self.history.append((frame, res.X_left))
+        if check == "off" or verdict == _CONSISTENT:
+            # only trusted frames steer the track ("prefer" still reports the others)
+            self._off_track = 0
+            self.history.append((frame, res.X_left))
         self._record_timing(timings, "total", t0)
         return res
 

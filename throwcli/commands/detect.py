@@ -74,7 +74,7 @@ def detect_cmd(
     seed: int = typer.Option(config.RANSAC_SEED, help="RANSAC seed."),
     sphere_bias: bool = typer.Option(True, "--sphere-bias/--no-sphere-bias", help="Correct the sphere-image centre bias."),
     track_gate: bool = typer.Option(True, "--track-gate/--no-track-gate", help="Search only where the track (or the cropping unit) says the ball is."),
-    stereo_check: bool = typer.Option(True, "--stereo-check/--no-stereo-check", help="Reject pairs the stereo geometry and the ball's size disagree with; search other candidates."),
+    stereo_check: str = typer.Option("auto", help="Pairs the stereo geometry, the ball's size or the track disagree with: reject | prefer (search other candidates, else report anyway) | off; auto: prefer with the background, reject without."),
     backend: str = typer.Option(config.DEFAULT_BACKEND, help="auto | cpu | cuda | opencv."),
     plots: bool = typer.Option(False, "--plots", help="Write PNGs of the 3D track and of a few frames."),
 ) -> None:
@@ -98,7 +98,7 @@ def detect_cmd(
         seed=seed,
         sphere_bias=sphere_bias,
         track_gate=track_gate,
-        stereo_check=stereo_check,
+        stereo_check=choice(stereo_check, ("auto", "reject", "prefer", "off"), "--stereo-check"),
         backend=backend,
     )
     if low < 0 or high <= 0 or low > high:
