@@ -68,7 +68,7 @@ def _parse_sweeps(sweep: list[str] | None, sweeps: str | None) -> list[str]:
 @guarded
 def bench_cmd(
     flights: list[Path] = typer.Argument(..., help="One or more flight folders."),
-    out: Path = typer.Option(None, "--out", help="Output folder [default: results/bench/<flight name>/]."),
+    out: Path = typer.Option(None, "--out", help="Output folder (default: results/bench/<flight name>/)."),
     repeat: int = typer.Option(100, "--repeat", help="Passes over each flight (the thesis used 1000)."),
     warmup: int = typer.Option(1, "--warmup", help="Unrecorded passes before timing (JIT compilation, caches)."),
     backend: str = typer.Option("cpu", "--backend", help="Backends to time, comma-separated: cpu | cuda | auto."),
@@ -77,17 +77,17 @@ def bench_cmd(
     components: bool = typer.Option(True, "--components/--no-components", help="Time background, Canny and k-NN alone beside the pipeline."),
     db: Path = typer.Option(None, "--db", help=f"Reference database for the prediction stage [default: {DEFAULT_DB} when present]."),
     predict: bool = typer.Option(True, "--predict/--no-predict", help="Time the prediction against the database."),
-    min_observed: int = typer.Option(None, "--min-observed", help="First observed count that is predicted [default: the predict command's]."),
+    min_observed: int = typer.Option(None, "--min-observed", help="First observed count that is predicted (default: the predict command's)."),
     detector: str = typer.Option("ransac", help="Circle detector: ransac | hough."),
     hough_strategy: str = typer.Option(config.HOUGH_STRATEGY, help="Hough voting: straightforward | edge-queue | inverse."),
     circle_draw: str = typer.Option(config.CIRCLE_DRAW, help="Circle drawing: pythagoras | trig."),
     background: bool = typer.Option(True, "--background/--no-background", help="Subtract the background images."),
     trials: int = typer.Option(config.RANSAC_TRIALS, min=1, help="RANSAC trials per image."),
     fps: str = typer.Option("110,130", "--fps", help="Frame rates to replay the latencies at, comma-separated."),
-    deadline_ms: float = typer.Option(None, "--deadline-ms", help="Deadline after a frame's arrival [default: one frame period]."),
+    deadline_ms: float = typer.Option(None, "--deadline-ms", help="Deadline after a frame's arrival (default: one frame period)."),
     throughput: bool = typer.Option(False, "--throughput", help="Also measure frames per second with all cores (one process per core)."),
-    workers: int = typer.Option(None, "--workers", help="Throughput worker processes [default: all cores]."),
-    replays: int = typer.Option(None, "--replays", help="Throughput passes over the flights [default: 2 per worker]."),
+    workers: int = typer.Option(None, "--workers", help="Throughput worker processes (default: all cores)."),
+    replays: int = typer.Option(None, "--replays", help="Throughput passes over the flights (default: 2 per worker)."),
     sweep: list[str] = typer.Option(None, "--sweep", help="Run a sweep: db_size | out_of_range | worst_case | variants | knn_large (repeatable)."),
     sweeps: str = typer.Option(None, "--sweeps", help="'all' or a comma-separated list of sweeps."),
     sweep_repeat: int = typer.Option(5, "--sweep-repeat", help="Repeats per point of a sweep."),
@@ -340,9 +340,9 @@ def _print_summary(result, summary, ratio, replays_df, rates, tp, out_dir, meta)
 @app.command("report")
 @guarded
 def report_cmd(
-    bench_dir: list[Path] = typer.Option(None, "--bench-dir", help="Folders written by throwcli bench [default: every results/bench/*/ with timings.csv]."),
+    bench_dir: list[Path] = typer.Option(None, "--bench-dir", help="Folders written by throwcli bench (default: every results/bench/*/ with timings.csv)."),
     out: Path = typer.Option(Path("docs/results.md"), "--out", help="The results page to (re)write."),
-    figures: Path = typer.Option(None, "--figures", help="Where the page's figures are copied [default: <out stem>_figures/ beside it]."),
+    figures: Path = typer.Option(None, "--figures", help="Where the page's figures are copied (default: <out stem>_figures/ beside it)."),
 ) -> None:
     """Regenerate the results page (thesis chapter 4 tables and figures, ours beside the thesis's)."""
     from throwcli.report import build_report, find_bench_dirs

@@ -103,7 +103,7 @@ def _load_input(inp: Path, fps: float | None):
 @guarded
 def predict_cmd(
     input: Path = typer.Argument(..., help="A flight folder, a tracks.csv, or any CSV with t,x,y,z (optional frame)."),
-    db: Path = typer.Option(..., "--db", help="Reference database CSV (trajectory,index,x,y,z[,t])."),
+    db: Path = typer.Option(..., "--db", help="Reference database CSV (trajectory,index,x,y,z and optionally t)."),
     out: Optional[Path] = typer.Option(None, "--out", help="Output folder (default results/<input stem>/)."),
     k: int = typer.Option(config.KNN_K, "--k", help="Number of nearest reference trajectories."),
     mode: str = typer.Option(config.KNN_MODE, "--mode", help="Compare positions or deltas (rates of change)."),

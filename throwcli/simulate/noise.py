@@ -10,9 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_GOLD = np.uint64(0x9E3779B97F4A7C15)
+from throwcli.stages.rng import GOLDEN, mix64 as _finalise  # noqa: E402  (one SplitMix64 in the project)
+
 _P1 = np.uint64(0xD6E8FEB86659FD93)
 _P2 = np.uint64(0xA0761D6478BD642F)
 _P3 = np.uint64(0xE7037ED1A0B428DB)
@@ -21,11 +20,8 @@ _INV53 = 1.0 / 9007199254740992.0  # 2**-53
 
 @njit(cache=True)
 def mix64(x):
-    """SplitMix64 finaliser: a bijective avalanche of one 64-bit word."""
-    z = x + _GOLD
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
+    """One SplitMix64 step: add the golden gamma, then the finaliser (bijective avalanche)."""
+    return _finalise(x + GOLDEN)
 
 
 @njit(cache=True)
