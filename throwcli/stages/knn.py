@@ -429,9 +429,10 @@ def observed_sequence(observed: np.ndarray, mode: str) -> np.ndarray:
 
 
 #: Shift evaluations (trajectories x shifts) below which the serial search is used: a short
-#: search finishes before a parallel region's threads would be woken (and, on a loaded machine,
-#: does not wait for a descheduled worker).
-PARALLEL_MIN_WORK = 200_000
+#: search finishes before a parallel region's threads would be woken. Measured on 2 cores with
+#: the 188-throw database (~30,000 evaluations): parallel 0.106 ms, serial 0.189 ms per frame.
+#: On a heavily loaded machine a descheduled worker can stall a parallel region for ms.
+PARALLEL_MIN_WORK = 10_000
 
 
 def _excluded_indices(exclude, n_traj):
