@@ -364,6 +364,32 @@ def _predict_kernel(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anch
     return out
 
 
+@njit(cache=True)
+def _window_paths(db, lengths, traj, shift, delta, deltas, anchor_idx, anchor_pos, n, fps, g, kd):
+    """Each match's own aligned path over grid indices 0..n-1, (k, n, 3): what
+    :func:`_predict_kernel` sums with weights, kept apart for the weight fit."""
+    k = traj.shape[0]
+    out = np.zeros((k, n, 3))
+    for i in range(k):
+        t = traj[i]
+        s = shift[i] + delta[i]
+        L = lengths[t]
+        j_max = int(np.floor(n - 1 + s)) + 1
+        n_ext = j_max - L + 2
+        if n_ext < 2:
+            n_ext = 2
+        ext = _extension(db, t, L, n_ext, fps, g, kd)
+        base = np.zeros(3)
+        if deltas:
+            for c in range(3):
+                base[c] = anchor_pos[c] - _ref_at(db, t, L, ext, anchor_idx + s, c)
+        for f in range(n):
+            x = f + s
+            for c in range(3):
+                out[i, f, c] = base[c] + _ref_at(db, t, L, ext, x, c)
+    return out
+
+
 @njit(cache=True, inline="always")
 def _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, c):
     """:func:`_ref_at` for match i, computing its continuation only as far as it is read."""
@@ -574,16 +600,12 @@ class Predictor:
         f_last = max(mandatory, cap, n)
         anchor = obs[a].copy()
         if params.fit_weights and len(m) > 1:
-            args = (a, anchor)
-            paths = np.stack([
-                _predict_kernel(mt.positions, lengths, m.traj, m.shift, delta, np.eye(len(m))[i], deltas, *args, 0, f_last, fps, self._g, self._kd)
-                for i in range(len(m))
-            ])
-            w = fit_weights(paths[:, :n], obs[:n])
-            pos = np.tensordot(w, paths[:, n:], axes=1)
-            idx = np.arange(n, f_last + 1, dtype=np.int64)
-            return _floor_cut(idx, pos, mandatory, params.z_floor) + (m, False)
-        w = weights_for(dist, True) if params.weighted else self._w_plain[len(m)]
+            # fit on the observed window only; the weighted future is the same linear
+            # combination, computed row by row like the other weightings
+            window = _window_paths(mt.positions, lengths, m.traj, m.shift, delta, deltas, a, anchor, n, fps, self._g, self._kd)
+            w = fit_weights(window, obs[:n])
+        else:
+            w = weights_for(dist, True) if params.weighted else self._w_plain[len(m)]
         # the continuation reads at most index floor(f_last + s + delta) + 1 of each match
         n_ext = f_last + int(np.max(m.shift)) + 4 - int(np.min(lengths[m.traj]))
         self._buffers(f_last - n + 1, max(n_ext, 2))
