@@ -185,7 +185,8 @@ def test_extension_matches_numpy_rk4(throws):
 def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
     """Predictor (workspace, lazy continuation, floor cut while predicting, warm start) gives
     bit-identical results to the full-horizon kernel followed by the floor cut."""
-    from throwcli.predict import Predictor, _extension, _predict_kernel, _refine_kernel, weights_for
+    from naive_predict import predict_full_horizon
+    from throwcli.predict import Predictor, _extension, _refine_kernel, weights_for
 
     db = database_from_arrays(throws[1:])
     rng = np.random.default_rng(2)
@@ -211,7 +212,7 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
         a = int(np.flatnonzero(np.all(np.isfinite(o), axis=1))[-1])
         mandatory = max(int(np.max(db.lengths[m.traj] - 1 - m.shift)), N - 1)
         f_last = max(mandatory, n - 1 + int(np.ceil(params.max_horizon_s * FPS)), n)
-        full = _predict_kernel(db.positions, db.lengths, m.traj, m.shift, delta, weights_for(dist, weighted), deltas, a, o[a].copy(), n, f_last, FPS, 9.81, 0.0204)
+        full = predict_full_horizon(db.positions, db.lengths, m.traj, m.shift, delta, weights_for(dist, weighted), deltas, a, o[a].copy(), n, f_last, FPS, 9.81, 0.0204)
         ridx = np.arange(n, f_last + 1)
         below = np.flatnonzero((ridx > mandatory) & (full[:, 2] < params.z_floor))
         keep = max(len(ridx) if len(below) == 0 else int(below[0]), int(np.searchsorted(ridx, mandatory, side="right")))

@@ -31,7 +31,6 @@ INPUT_STATUSES = {
     "no_left", "no_right", "no_offsets", "bad_offsets", "duplicate_offsets", "duplicate_frame",
     "unreadable", "outside_background",
 }
-STAGES = ("prepare", "background", "canny", "circles", "triangulate")
 #: --stereo-check: reject unconfirmed pairs, prefer confirmed candidates but report the rest,
 #: or off; auto = prefer with the background images, reject without
 STEREO_CHECKS = ("auto", "reject", "prefer", "off")

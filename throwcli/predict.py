@@ -340,34 +340,9 @@ def _refine_kernel(q, valid, db, lengths, traj, shift, deltas, iters):
 
 
 @njit(cache=True)
-def _predict_kernel(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, fps, g, kd):
-    """Weighted k-NN prediction (eq. 2.2.13/2.2.14) for grid indices f_first..f_last."""
-    h = f_last - f_first + 1
-    out = np.zeros((h, 3))
-    for i in range(traj.shape[0]):
-        t = traj[i]
-        s = shift[i] + delta[i]
-        L = lengths[t]
-        j_max = int(np.floor(f_last + s)) + 1
-        n_ext = j_max - L + 2
-        if n_ext < 2:
-            n_ext = 2
-        ext = _extension(db, t, L, n_ext, fps, g, kd)
-        base = np.zeros(3)
-        if deltas:
-            for c in range(3):
-                base[c] = anchor_pos[c] - _ref_at(db, t, L, ext, anchor_idx + s, c)
-        for f in range(f_first, f_last + 1):
-            x = f + s
-            for c in range(3):
-                out[f - f_first, c] += w[i] * (base[c] + _ref_at(db, t, L, ext, x, c))
-    return out
-
-
-@njit(cache=True)
 def _window_paths(db, lengths, traj, shift, delta, deltas, anchor_idx, anchor_pos, n, fps, g, kd):
     """Each match's own aligned path over grid indices 0..n-1, (k, n, 3): what
-    :func:`_predict_kernel` sums with weights, kept apart for the weight fit."""
+    the weighted sum of :func:`_predict_rows` combines, kept apart for the weight fit."""
     k = traj.shape[0]
     out = np.zeros((k, n, 3))
     for i in range(k):
@@ -409,8 +384,8 @@ def _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, c):
 def _predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, mandatory, z_floor, fps, g, kd, out, ext, state, nxt, base):
     """Weighted k-NN prediction (eq. 2.2.13/2.2.14) for grid indices f_first.., row by row into
     ``out``, stopping at the first index past ``mandatory`` whose height is below ``z_floor`` (or
-    after f_last). Returns the number of rows kept. The same numbers as :func:`_predict_kernel`
-    followed by the floor cut, without computing the rows or continuations the cut drops."""
+    after f_last). Returns the number of rows kept. The same numbers as summing every row to
+    ``f_last`` (``tests/naive_predict.py``) and then cutting at the floor, without computing the rows or continuations the cut drops."""
     k = traj.shape[0]
     h = 1.0 / fps / 2.0
     for i in range(k):
