@@ -378,6 +378,34 @@ def ransac_circle(
     return fits_from_out(out)[0]
 
 
+def check_pair_inputs(points, n_points, edges, rmins, rmaxs, out):
+    """Validate and coerce :func:`ransac_pair`'s inputs (shared with the CUDA twin).
+
+    Returns ``(points (m, N>=1, 2) int32, n_points (m,) int64, edges, rmins, rmaxs, out)``.
+    """
+    pts = np.asarray(points)
+    if pts.ndim != 3 or pts.shape[2] != 2:
+        raise ValueError(f"points must be (m, N, 2), not shape {pts.shape}")
+    if pts.dtype != np.int32 or not pts.flags.c_contiguous:
+        pts = np.ascontiguousarray(pts, dtype=np.int32)
+    m = pts.shape[0]
+    e = np.asarray(edges)
+    if e.ndim != 3 or e.shape[0] != m:
+        raise ValueError(f"edges must be ({m}, h, w), not shape {e.shape}")
+    npts = np.asarray(n_points, dtype=np.int64).reshape(m)
+    if (npts < 0).any() or (npts > pts.shape[1]).any():
+        raise ValueError("n_points must lie in [0, N]")
+    if pts.shape[1] == 0:
+        pts = np.zeros((m, 1, 2), np.int32)
+    lo = np.asarray(rmins, dtype=np.float64).reshape(m)
+    hi = np.asarray(rmaxs, dtype=np.float64).reshape(m)
+    if out is None:
+        out = np.empty((m, 5), np.float64)
+    elif out.shape != (m, 5) or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous ({m}, 5) float64 array")
+    return pts, npts, e, lo, hi, out
+
+
 def ransac_pair(
     points: np.ndarray,
     n_points: np.ndarray,
@@ -417,26 +445,7 @@ def ransac_pair(
     -------
     out : (2, 5) float64
     """
-    pts = np.asarray(points)
-    if pts.ndim != 3 or pts.shape[2] != 2:
-        raise ValueError(f"points must be (m, N, 2), not shape {pts.shape}")
-    if pts.dtype != np.int32 or not pts.flags.c_contiguous:
-        pts = np.ascontiguousarray(pts, dtype=np.int32)
-    m = pts.shape[0]
-    e = np.asarray(edges)
-    if e.ndim != 3 or e.shape[0] != m:
-        raise ValueError(f"edges must be ({m}, h, w), not shape {e.shape}")
-    npts = np.asarray(n_points, dtype=np.int64).reshape(m)
-    if (npts < 0).any() or (npts > pts.shape[1]).any():
-        raise ValueError("n_points must lie in [0, N]")
-    if pts.shape[1] == 0:
-        pts = np.zeros((m, 1, 2), np.int32)
-    lo = np.asarray(rmins, dtype=np.float64).reshape(m)
-    hi = np.asarray(rmaxs, dtype=np.float64).reshape(m)
-    if out is None:
-        out = np.empty((m, 5), np.float64)
-    elif out.shape != (m, 5) or out.dtype != np.float64 or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous ({m}, 5) float64 array")
+    pts, npts, e, lo, hi, out = check_pair_inputs(points, n_points, edges, rmins, rmaxs, out)
     _run(pts, npts, e.shape[1:], lo, hi, trials, seed, inlier_tol, draw, refine, None, out, workspace)
     return out
 

@@ -314,21 +314,7 @@ def ransac_pair(points, n_points, edges, rmins, rmaxs, trials=config.RANSAC_TRIA
                 workspace=None, rng="counter"):
     """RANSAC on a stereo pair (both images in one launch); as
     :func:`throwcli.stages.ransac.ransac_pair` with host inputs and an ``(m, 5)`` result."""
-    pts = np.ascontiguousarray(points, dtype=np.int32)
-    if pts.ndim != 3 or pts.shape[2] != 2:
-        raise ValueError(f"points must be (m, N, 2), not shape {pts.shape}")
+    pts, npts, e, lo, hi, out = _cpu.check_pair_inputs(points, n_points, edges, rmins, rmaxs, out)
     m = pts.shape[0]
-    e = np.asarray(edges)
-    if e.ndim != 3 or e.shape[0] != m:
-        raise ValueError(f"edges must be ({m}, h, w), not shape {e.shape}")
-    npts = np.asarray(n_points, dtype=np.int64).reshape(m)
-    if (npts < 0).any() or (npts > pts.shape[1]).any():
-        raise ValueError("n_points must lie in [0, N]")
-    if pts.shape[1] == 0:
-        pts = np.zeros((m, 1, 2), np.int32)
-    lo = np.asarray(rmins, dtype=np.float64).reshape(m)
-    hi = np.asarray(rmaxs, dtype=np.float64).reshape(m)
-    if out is None:
-        out = np.empty((m, 5), np.float64)
     _run(pts, npts, e.shape[1:], lo, hi, trials, seed, inlier_tol, draw, refine, tuple(range(m)), out, workspace, rng)
     return out
