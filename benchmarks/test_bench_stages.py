@@ -23,9 +23,9 @@ sys.path.insert(0, str(REPO / "tests"))
 
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory):
-    from throwcli import bench as B
+    from throwcli.bench import harness as B
     from throwcli.config import DetectParams
-    from throwcli.pipeline import FrameDetector, resolve_params
+    from throwcli.detect.frame import FrameDetector, resolve_params
 
     path = REPO / "flights" / "sample_plain"
     if not path.is_dir():
@@ -42,7 +42,7 @@ def frame(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def db():
-    from throwcli import bench as B
+    from throwcli.bench import harness as B
 
     p = REPO / "reference_db" / "reference_db.csv"
     if p.is_file():
@@ -90,7 +90,7 @@ def test_canny_opencv(benchmark, frame):
 def test_detect_frame(benchmark, frame, backend):
     from dataclasses import replace
 
-    from throwcli.pipeline import FrameDetector
+    from throwcli.detect.frame import FrameDetector
 
     ff, k, _, params = frame
     det = FrameDetector(ff.flight, replace(params, backend=backend), backend)
@@ -127,7 +127,7 @@ def test_ransac_pair(benchmark, frame):
 @pytest.mark.benchmark(group="prediction")
 @pytest.mark.parametrize("observed", [20, 50])
 def test_predict_reference_db(benchmark, db, observed):
-    from throwcli.predict import PredictParams, knn_predict
+    from throwcli.predict.predictor import PredictParams, knn_predict
 
     obs = db.trajectory(0)[:observed].copy()
     p = PredictParams()

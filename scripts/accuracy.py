@@ -25,7 +25,7 @@ import pandas as pd
 from throwcli.config import DetectParams
 from throwcli.io.atomic import write_csv, write_text
 from throwcli.io.flight import load_flight
-from throwcli.pipeline import detect_flight
+from throwcli.detect.frame import detect_flight
 from throwcli.simulate import simulate
 from throwcli.stages.smoothing import tracking_error
 

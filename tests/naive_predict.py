@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from throwcli.predict import _extension, _ref_at
+from throwcli.predict.predictor import _extension, _ref_at
 
 
 def predict_full_horizon(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, fps, g, kd):

@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli import bench as B
-from throwcli.cli import app
+from throwcli.bench import harness as B
+from throwcli.cli.app import app
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -359,8 +359,8 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
     # ---------------------------------------------------------------------------------
     def detector():
         from throwcli.config import DetectParams
-        from throwcli.detect_cuda import CudaImpl
-        from throwcli.detect_impl import CpuImpl
+        from throwcli.detect.cuda import CudaImpl
+        from throwcli.detect.cpu import CpuImpl
 
         h, w = 16, 18
         bgl = rng.integers(0, 50, (30, 36)).astype(np.uint8)

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli.cli import app
+from throwcli.cli.app import app
 from throwcli.errors import InputError
 from throwcli.io.database import load_database
 

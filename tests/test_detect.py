@@ -11,11 +11,11 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli.cli import app
+from throwcli.cli.app import app
 from throwcli.config import DetectParams
 from throwcli.io.flight import load_flight
 from throwcli.io.images import save_grey_bmp
-from throwcli.pipeline import TRACK_COLUMNS, detect_flight, truth_errors
+from throwcli.detect.frame import TRACK_COLUMNS, detect_flight, truth_errors
 
 runner = CliRunner()
 

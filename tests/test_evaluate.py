@@ -5,9 +5,9 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli.baselines import drag_fit, drag_predict, poly2_predict
-from throwcli.cli import app
-from throwcli.evaluate import default_methods, run_evaluation
+from throwcli.predict.baselines import drag_fit, drag_predict, poly2_predict
+from throwcli.cli.app import app
+from throwcli.predict.evaluate import default_methods, run_evaluation
 
 FPS = 110.0
 

@@ -12,7 +12,7 @@ import scipy.io
 from typer.testing import CliRunner
 
 from throwcli.camera import Camera, StereoCalibration
-from throwcli.cli import app
+from throwcli.cli.app import app
 from throwcli.errors import InputError
 from throwcli.io.calibration import load_calibration, save_bouguet_mat, save_calibration
 from throwcli.io.flight import load_flight

@@ -5,10 +5,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli.cli import app
+from throwcli.cli.app import app
 from throwcli.io.database import database_from_arrays
 from throwcli.io.tracks import Observation, load_observation
-from throwcli.predict import PredictParams, catch_zone_entry, knn_predict, predict_progressive, weights_for
+from throwcli.predict.predictor import PredictParams, catch_zone_entry, knn_predict, predict_progressive, weights_for
 from throwcli.stages.knn import knn_match
 
 FPS = 110.0
@@ -172,7 +172,7 @@ def _rk4_drag_reference(last3, n_ext, fps, g, kd):
 
 
 def test_extension_matches_numpy_rk4(throws):
-    from throwcli.predict import _extension
+    from throwcli.predict.predictor import _extension
 
     db = database_from_arrays(throws[:3])
     for t in range(3):
@@ -186,7 +186,7 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
     """Predictor (workspace, lazy continuation, floor cut while predicting, warm start) gives
     bit-identical results to the full-horizon kernel followed by the floor cut."""
     from naive_predict import predict_full_horizon
-    from throwcli.predict import Predictor, _extension, _refine_kernel, weights_for
+    from throwcli.predict.predictor import Predictor, _extension, _refine_kernel, weights_for
 
     db = database_from_arrays(throws[1:])
     rng = np.random.default_rng(2)
@@ -226,7 +226,7 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
 def test_predictor_threads_deterministic(throws):
     import numba
 
-    from throwcli.predict import Predictor
+    from throwcli.predict.predictor import Predictor
 
     db = database_from_arrays(throws[1:])
     before = numba.get_num_threads()

@@ -1,11 +1,11 @@
-"""Real-time replay (throwcli.realtime) against hand-computed answers and a naive simulation."""
+"""Real-time replay (throwcli.bench.realtime) against hand-computed answers and a naive simulation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from throwcli import realtime as RT
+from throwcli.bench import realtime as RT
 
 
 def naive_replay(lat, fps, deadline=None):

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli.cli import app
+from throwcli.cli.app import app
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -25,7 +25,7 @@ def bench_dir(tmp_path_factory):
     res = run_bench(flight, out)
     assert res.exit_code == 0, res.output
     # a small sweep table too, written the way the command writes it
-    from throwcli import bench as B
+    from throwcli.bench import harness as B
     from throwcli.io.atomic import write_csv
 
     sw = B.sweep_db_size(B.SweepOptions(repeat=1, stride=45, db_sizes=(1, 10)))

@@ -323,7 +323,7 @@ def test_reference_db_noise_and_independence_from_flights():
 def test_cli_usage_errors(tmp_path):
     from typer.testing import CliRunner
 
-    from throwcli.cli import app
+    from throwcli.cli.app import app
 
     runner = CliRunner()
     for args in (["--flights", "-1"], ["--db-size", "-2"], ["--max-frames", "1"], ["--flights", "0", "--db-size", "0"]):

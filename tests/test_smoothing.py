@@ -6,7 +6,7 @@ import pytest
 filterpy = pytest.importorskip("filterpy")
 from filterpy.kalman import KalmanFilter, rts_smoother  # noqa: E402
 
-from throwcli.baselines import kalman_predict  # noqa: E402
+from throwcli.predict.baselines import kalman_predict  # noqa: E402
 from throwcli.stages.smoothing import _transition, rts_smooth, tracking_error  # noqa: E402
 
 

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from throwcli.camera import Camera, StereoCalibration
-from throwcli.cli import app
+from throwcli.cli.app import app
 from throwcli.io.calibration import save_bouguet_mat, save_calibration
 from throwcli.stages import opencv_ref
 from throwcli.stages.stereo import sphere_outline_centre, triangulate

@@ -1,3 +1,3 @@
-from throwcli.cli import main
+from throwcli.cli.app import main
 
 main()

@@ -1,54 +1,17 @@
-"""The backend registry: which implementation of each stage runs.
+"""Which backend runs: the vocabulary's resolution and the one CUDA availability probe.
 
-Each stage maps backend names to ``"module:function"`` strings, imported on first use, so
-that CUDA (numba-cuda) costs nothing on a machine without it. ``auto`` resolves to ``cuda``
-when a GPU is usable and to ``cpu`` otherwise. The test suite's comparison table
-(``tests/comparisons.py``) adds the plain-numpy references and checks every entry against
-the others; ``throwcli bench`` times them.
+``auto`` resolves to ``cuda`` when numba-cuda is installed and a GPU is usable, to ``cpu``
+otherwise. Which classes implement a backend is decided in one place,
+:mod:`throwcli.detect.backend` (detection) and the CPU/CUDA twins of each stage; this module
+only answers "which backend" and "is CUDA there", without importing numba-cuda unless asked.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
-from typing import Callable
 
-from throwcli.errors import UsageError
-
-BACKENDS = ("auto", "cpu", "cuda", "opencv")
-
-#: stage -> backend -> "module:function"
-REGISTRY: dict[str, dict[str, str]] = {
-    "background": {
-        "cpu": "throwcli.stages.background:subtract_background",
-        "cuda": "throwcli.stages.background_cuda:subtract_background",
-    },
-    "canny": {
-        "cpu": "throwcli.stages.canny:canny",
-        "cuda": "throwcli.stages.canny_cuda:canny",
-        "opencv": "throwcli.stages.opencv_ref:canny",
-    },
-    "hough": {
-        "cpu": "throwcli.stages.hough:hough_circle",
-        "cuda": "throwcli.stages.hough_cuda:hough_circle",
-        "opencv": "throwcli.stages.opencv_ref:hough_circle",
-    },
-    "ransac": {
-        "cpu": "throwcli.stages.ransac:ransac_circle",
-        "cuda": "throwcli.stages.ransac_cuda:ransac_circle",
-    },
-    "stereo": {
-        "cpu": "throwcli.stages.stereo:triangulate",
-        "opencv": "throwcli.stages.opencv_ref:triangulate",
-    },
-    "knn": {
-        "cpu": "throwcli.stages.knn:knn_match",
-        "cuda": "throwcli.stages.knn_cuda:knn_match",
-    },
-    "smoothing": {
-        "cpu": "throwcli.stages.smoothing:rts_smooth",
-    },
-}
+from throwcli.config import BACKENDS
+from throwcli.errors import ParameterError
 
 
 @functools.lru_cache(maxsize=1)
@@ -65,36 +28,18 @@ def cuda_available() -> bool:
 
 
 def resolve_backend(name: str) -> str:
-    """Turn a ``--backend`` value into a concrete backend; exit 2 for impossible requests."""
+    """Turn a backend name (one of :data:`throwcli.config.BACKENDS`) into a concrete backend.
+
+    Raises
+    ------
+    ParameterError
+        (a ``ValueError``) for an unknown name, or ``cuda`` without a usable GPU.
+    """
     name = name.strip().lower()
     if name not in BACKENDS:
-        raise UsageError(f"--backend must be one of {', '.join(BACKENDS)}; got '{name}'")
+        raise ParameterError("backend", f"must be one of {', '.join(BACKENDS)}; got '{name}'")
     if name == "auto":
         return "cuda" if cuda_available() else "cpu"
     if name == "cuda" and not cuda_available():
-        raise UsageError("--backend cuda needs numba-cuda and a usable NVIDIA GPU; none was found (use --backend cpu)")
+        raise ParameterError("backend", "cuda needs numba-cuda and a usable NVIDIA GPU; none was found (use the cpu backend)")
     return name
-
-
-def get(stage: str, backend: str) -> Callable:
-    """The implementation of ``stage`` on ``backend`` (already resolved)."""
-    try:
-        target = REGISTRY[stage][backend]
-    except KeyError:
-        raise UsageError(f"stage '{stage}' has no '{backend}' backend") from None
-    module, func = target.split(":")
-    return getattr(importlib.import_module(module), func)
-
-
-def available(stage: str) -> list[str]:
-    """Backends of ``stage`` whose module imports here."""
-    out = []
-    for backend, target in REGISTRY[stage].items():
-        if backend == "cuda" and not cuda_available():
-            continue
-        try:
-            importlib.import_module(target.split(":")[0])
-        except ImportError:
-            continue
-        out.append(backend)
-    return out

@@ -1,4 +1,9 @@
-"""Every tunable of throwcli in one place.
+"""Every tunable and every shared fact of throwcli, in one place, grouped by section.
+
+Sections: Numba and CUDA; the world (ball, air, gravity, frame rate, catch zone);
+vocabularies; detection (background, Canny, radius window, track gate, stereo check,
+Hough, RANSAC, circle refinement) with :class:`DetectParams`; prediction, smoothing and
+evaluation (``PredictParams`` lives beside its predictor in :mod:`throwcli.predict`).
 
 Values can be overridden by environment variables named ``THROWCLI_<NAME>`` where noted, so
 that a benchmark or CI run can change them without editing code. Per-flight detection
@@ -35,10 +40,73 @@ CUDA_THREADS_PER_BLOCK: int = _env_int("THROWCLI_CUDA_THREADS_PER_BLOCK", 256)
 #: Default backend for `--backend auto` resolution override (auto|cpu|cuda|opencv).
 DEFAULT_BACKEND: str = os.environ.get("THROWCLI_BACKEND", "auto")
 
-# --- Scene -----------------------------------------------------------------------------
+# --- cuda (stages/*_cuda.py, detect_cuda.py) ----------------------------------------------
+#: Hough maximum search on the GPU (thesis 3.6.4): "global" (atomic max) or "shared" (reduction).
+CUDA_HOUGH_MAX_SEARCH: str = os.environ.get("THROWCLI_CUDA_HOUGH_MAX_SEARCH", "shared")
+#: RANSAC generator on the GPU: "counter" (the CPU's, exactly equal) or "xoroshiro".
+CUDA_RANSAC_RNG: str = os.environ.get("THROWCLI_CUDA_RANSAC_RNG", "counter")
+
+
+# --- The world: ball, air, gravity, frame rate, catch zone ------------------------------------
+#: These facts are shared by detection (ball radius), prediction (the ballistic extension of a
+#: reference, the catch zone) and the simulator (which throws the same ball through the same air).
 BALL_RADIUS_M: float = 0.0335  # a tennis ball
+BALL_MASS_KG: float = 0.057
+BALL_DRAG_COEFFICIENT: float = 0.55
+AIR_DENSITY_KG_M3: float = 1.2  # room temperature at sea level
+GRAVITY_M_S2: float = 9.81
+#: kd = rho Cd A / (2 m) for the ball above (1.2 * 0.55 * pi 0.0335^2 / 0.114 = 0.02041), 1/m,
+#: rounded as the prediction's ballistic extension a = g - kd |v| v has always used it
+DRAG_KD_PER_M: float = 0.0204
+#: The thesis's cameras (and the simulated rig) record 110 frames per second; the frame rate
+#: assumed for an input that does not say (a CSV without t, a flight.toml without fps).
+DEFAULT_FPS: float = 110.0
+#: Default catch zone: a sphere in front of the robot base, world metres (where the thesis's
+#: throwing device's balls arrive, 0.25 m in front of the base at shoulder height).
+CATCH_ZONE_CENTRE: tuple[float, float, float] = (0.25, 0.0, 1.2)
+CATCH_ZONE_RADIUS: float = 0.3
+
+
+# --- Vocabularies: the words every option, parameter and file accepts ------------------------
+#: Kept here, not in the stage modules, so that the CLI can offer them without importing Numba;
+#: each stage validates against the same tuple.
+BACKENDS: tuple[str, ...] = ("auto", "cpu", "cuda", "opencv")
+DETECTORS: tuple[str, ...] = ("ransac", "hough")
+HOUGH_STRATEGIES: tuple[str, ...] = ("straightforward", "edge-queue", "inverse")
+CIRCLE_DRAWS: tuple[str, ...] = ("pythagoras", "trig")
+#: ``default``: fixed thresholds or a light profile from flight.toml when it has them, else auto
+THRESHOLD_MODES: tuple[str, ...] = ("default", "auto", "fixed", "profile")
+BACKGROUND_MODES: tuple[str, ...] = ("gate", "subtract", "subtract-gate")
+#: reject unconfirmed pairs, prefer confirmed candidates but report the rest, or off;
+#: auto = prefer with the background images, reject without
+STEREO_CHECKS: tuple[str, ...] = ("auto", "reject", "prefer", "off")
+TRIANGULATION_METHODS: tuple[str, ...] = ("dlt", "midpoint")
+KNN_MODES: tuple[str, ...] = ("positions", "deltas")
+DB_RESAMPLES: tuple[str, ...] = ("linear", "cubic")
+
+
+# ============================== detection ==============================
+
+# --- Scene -----------------------------------------------------------------------------
 DEFAULT_CALIBRATION_NAME: str = "calibration.yaml"
 SUBIMAGE_SIZE: int = 300
+
+# --- Background (thesis 3.4 and beyond) -----------------------------------------------------
+#: ``subtract``: thesis eq. 3.4.1, Canny on max(0, frame - background);
+#: ``gate``: Canny on the frame, keeping edges on the boundary of the changed region.
+BACKGROUND_MODE: str = os.environ.get("THROWCLI_BACKGROUND_MODE", "gate")
+#: grey-level change of the 3x3 mean that counts as foreground (sensor noise is ~2-3)
+GATE_TAU: float = 12.0
+#: an edge must have changed and unchanged pixels within this many px
+GATE_BAND_PX: int = 2
+#: AUTO_HIGH_FACTOR used on gated frames (clutter edges are removed afterwards anyway)
+GATE_AUTO_FACTOR: float = float(os.environ.get("THROWCLI_GATE_AUTO_FACTOR", 0.2))
+
+
+def gate_auto_params() -> tuple[float, float, float, float, float]:
+    """Automatic-threshold parameters for gated frames (percentile, factor, ratio, floor, noise)."""
+    return (AUTO_PERCENTILE, GATE_AUTO_FACTOR, AUTO_LOW_RATIO, AUTO_HIGH_FLOOR, AUTO_NOISE_FACTOR)
+
 
 # --- Canny (thesis 3.5) ------------------------------------------------------------------
 CANNY_LOW: float = 20.0
@@ -48,6 +116,13 @@ AUTO_PERCENTILE: float = 98.5
 AUTO_HIGH_FACTOR: float = 0.6
 AUTO_LOW_RATIO: float = 0.4
 AUTO_HIGH_FLOOR: float = 12.0
+
+# --- canny (stages/canny.py) --------------------------------------------------------------
+#: Automatic thresholds also keep high above AUTO_NOISE_FACTOR * median(|G|) over all pixels,
+#: a noise estimate (median |G| is the noise level while edges cover under half the frame).
+AUTO_NOISE_FACTOR: float = 6.0
+#: Most row bands one image is split into for the parallel passes (results do not depend on it).
+CANNY_MAX_BANDS: int = _env_int("THROWCLI_CANNY_MAX_BANDS", 16)
 
 # --- Radius window (thesis 3.6) ----------------------------------------------------------
 #: Half-width of the automatic radius window, as a fraction of the predicted radius, plus px.
@@ -88,44 +163,25 @@ TRACK_RESET_FRAMES: int = 2
 #: distinct candidate circles per image searched when the first pair is not consistent
 ACQUIRE_CANDIDATES: int = 6
 
+# --- Hough (thesis 3.6) ------------------------------------------------------------------
+HOUGH_STRATEGY: str = "edge-queue"
+CIRCLE_DRAW: str = "pythagoras"
+
 # --- RANSAC (thesis 3.7) -----------------------------------------------------------------
 RANSAC_TRIALS: int = 1024
 RANSAC_INLIER_TOL_PX: float = 1.0
 RANSAC_SEED: int = 0
 RANSAC_REFINE_ITERS: int = 8
 
-# --- Hough (thesis 3.6) ------------------------------------------------------------------
-HOUGH_STRATEGY: str = "edge-queue"
-CIRCLE_DRAW: str = "pythagoras"
-
-# --- Prediction (thesis 3.9, 2.2) --------------------------------------------------------
-KNN_K: int = 3
-KNN_MODE: str = "deltas"
-KNN_OUT_OF_RANGE_PCT: float = 20.0
-MIN_OBSERVED: int = 5
-T_MOVE_S: float = 0.0335  # KUKA LBR 4+ (thesis 2.2.1)
-#: Default catch zone: a sphere in front of the robot base, world metres (where the thesis's
-#: throwing device's balls arrive, 0.25 m in front of the base at shoulder height).
-CATCH_ZONE_CENTRE: tuple[float, float, float] = (0.25, 0.0, 1.2)
-CATCH_ZONE_RADIUS: float = 0.3
-
-
-# --- Background (thesis 3.4 and beyond) -----------------------------------------------------
-#: ``subtract``: thesis eq. 3.4.1, Canny on max(0, frame - background);
-#: ``gate``: Canny on the frame, keeping edges on the boundary of the changed region.
-BACKGROUND_MODE: str = os.environ.get("THROWCLI_BACKGROUND_MODE", "gate")
-#: grey-level change of the 3x3 mean that counts as foreground (sensor noise is ~2-3)
-GATE_TAU: float = 12.0
-#: an edge must have changed and unchanged pixels within this many px
-GATE_BAND_PX: int = 2
-#: AUTO_HIGH_FACTOR used on gated frames (clutter edges are removed afterwards anyway)
-GATE_AUTO_FACTOR: float = float(os.environ.get("THROWCLI_GATE_AUTO_FACTOR", 0.2))
-
-
-def gate_auto_params() -> tuple[float, float, float, float, float]:
-    """Automatic-threshold parameters for gated frames (percentile, factor, ratio, floor, noise)."""
-    return (AUTO_PERCENTILE, GATE_AUTO_FACTOR, AUTO_LOW_RATIO, AUTO_HIGH_FLOOR, AUTO_NOISE_FACTOR)
-
+# --- circles (Hough 3.6 / RANSAC 3.7 / least-squares refinement) ---------------------------
+#: Edge points within this distance (px) of a detected circle feed the least-squares refinement.
+CIRCLE_REFINE_BAND_PX: float = 1.5
+#: Select-and-fit passes of the refinement (the band follows the refined circle).
+CIRCLE_REFINE_PASSES: int = 2
+#: A refinement that moves centre or radius further than this (px) is rejected.
+CIRCLE_REFINE_MAX_SHIFT_PX: float = 3.0
+#: Fewest inliers (RANSAC) or votes (Hough) a circle needs; fewer -> status no_circle.
+CIRCLE_MIN_SUPPORT: int = 3
 
 @dataclass(frozen=True)
 class Thresholds:
@@ -145,7 +201,7 @@ class DetectParams:
     circle_draw: str = CIRCLE_DRAW
     background: bool = True
     background_mode: str = BACKGROUND_MODE
-    threshold_mode: str = "auto"  # auto | fixed | profile
+    threshold_mode: str = "auto"  # one of THRESHOLD_MODES
     low: float = CANNY_LOW
     high: float = CANNY_HIGH
     #: light profile: list of (first_frame, last_frame, low, high)
@@ -160,20 +216,25 @@ class DetectParams:
     refine: bool = True
     sphere_bias: bool = True
     track_gate: bool = True
-    stereo_check: str = "auto"  # auto | reject | prefer | off (see pipeline.STEREO_CHECKS)
+    stereo_check: str = "auto"  # one of STEREO_CHECKS
     backend: str = DEFAULT_BACKEND
 
-# --- prediction, smoothing, evaluation (throwcli.predict, stages.knn, stages.smoothing) ---
-#: Frame rate assumed for a CSV input without frames when --fps is not given and t has < 2 rows.
-PREDICT_DEFAULT_FPS: float = 110.0
+
+# ============================== prediction ==============================
+
+# --- Prediction (thesis 3.9, 2.2) --------------------------------------------------------
+KNN_K: int = 3
+KNN_MODE: str = "deltas"
+KNN_OUT_OF_RANGE_PCT: float = 20.0
+MIN_OBSERVED: int = 5
+T_MOVE_S: float = 0.0335  # KUKA LBR 4+ (thesis 2.2.1)
+
+
+# --- Prediction defaults beyond the thesis (throwcli.predict, stages.knn, stages.smoothing) ---
 #: Resampling of database trajectories whose t is not on the flight's frame grid: linear | cubic.
 DB_RESAMPLE: str = "linear"
 #: Weighted k-NN: w_i proportional to 1 / (d_i + KNN_WEIGHT_EPS_M), normalised to sum 1.
 KNN_WEIGHT_EPS_M: float = 1e-4
-#: Ballistic-with-drag extension of a reference past its end: a = g - kd |v| v.
-GRAVITY_M_S2: float = 9.81
-#: kd = rho Cd A / (2 m) for a tennis ball (rho 1.2, Cd 0.55, r 0.0335 m, m 0.057 kg), 1/m.
-DRAG_KD_PER_M: float = 0.0204
 #: The prediction horizon stops once the predicted ball is below this height (world z, m) ...
 PREDICT_Z_FLOOR_M: float = 0.0
 #: ... or this long after the last observation, whichever comes first (but it always reaches
@@ -188,26 +249,3 @@ RTS_PRIOR_STD: tuple[float, float, float] = (1.0, 10.0, 30.0)
 #: Evaluation defaults.
 EVAL_OBSERVED: tuple[int, ...] = (10, 15, 20, 30)
 EVAL_MAX_QUERIES: int = 30
-
-# --- canny (stages/canny.py) --------------------------------------------------------------
-#: Automatic thresholds also keep high above AUTO_NOISE_FACTOR * median(|G|) over all pixels,
-#: a noise estimate (median |G| is the noise level while edges cover under half the frame).
-AUTO_NOISE_FACTOR: float = 6.0
-#: Most row bands one image is split into for the parallel passes (results do not depend on it).
-CANNY_MAX_BANDS: int = _env_int("THROWCLI_CANNY_MAX_BANDS", 16)
-
-# --- circles (Hough 3.6 / RANSAC 3.7 / least-squares refinement) ---------------------------
-#: Edge points within this distance (px) of a detected circle feed the least-squares refinement.
-CIRCLE_REFINE_BAND_PX: float = 1.5
-#: Select-and-fit passes of the refinement (the band follows the refined circle).
-CIRCLE_REFINE_PASSES: int = 2
-#: A refinement that moves centre or radius further than this (px) is rejected.
-CIRCLE_REFINE_MAX_SHIFT_PX: float = 3.0
-#: Fewest inliers (RANSAC) or votes (Hough) a circle needs; fewer -> status no_circle.
-CIRCLE_MIN_SUPPORT: int = 3
-
-# --- cuda (stages/*_cuda.py, detect_cuda.py) ----------------------------------------------
-#: Hough maximum search on the GPU (thesis 3.6.4): "global" (atomic max) or "shared" (reduction).
-CUDA_HOUGH_MAX_SEARCH: str = os.environ.get("THROWCLI_CUDA_HOUGH_MAX_SEARCH", "shared")
-#: RANSAC generator on the GPU: "counter" (the CPU's, exactly equal) or "xoroshiro".
-CUDA_RANSAC_RNG: str = os.environ.get("THROWCLI_CUDA_RANSAC_RNG", "counter")

@@ -21,6 +21,27 @@ class UsageError(ThrowcliError):
     exit_code = 2
 
 
+class ParameterError(ValueError):
+    """A parameter of a public function is out of range or not one of its choices.
+
+    Stages and library functions raise it (a ``ValueError``, as any Python caller expects);
+    the message names the function's parameter, never a command-line flag. The CLI maps
+    :attr:`param` to its flag and reports a usage error (exit 2).
+
+    Parameters
+    ----------
+    param : str
+        The parameter's name, e.g. ``"k"`` or ``"out_of_range_pct"``.
+    problem : str
+        What is wrong with it, e.g. ``"must be >= 1; got 0"``.
+    """
+
+    def __init__(self, param: str, problem: str):
+        self.param = param
+        self.problem = problem
+        super().__init__(f"{param} {problem}")
+
+
 class InputError(ThrowcliError):
     """Invalid input data (exit 3).
 

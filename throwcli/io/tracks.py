@@ -117,7 +117,7 @@ def observation_from_frame(df: pd.DataFrame, source: str | Path | None = None, f
             if np.all(steps > 0):
                 fps = float(1.0 / np.median(steps))
         if fps is None or not np.isfinite(fps) or fps <= 0:
-            fps = config.PREDICT_DEFAULT_FPS
+            fps = config.DEFAULT_FPS
     if fps <= 0 or not np.isfinite(fps):
         raise UsageError(f"--fps must be positive; got {fps}")
     if frames is None:
@@ -154,7 +154,7 @@ def load_observation(path: str | Path, fps: float | None = None) -> Observation:
 
     Without ``frame``, frames are ``round(t * fps)``. The frame rate is ``fps`` if given, else
     inferred (from frame and t, or from the median step of t), else
-    :data:`throwcli.config.PREDICT_DEFAULT_FPS`. Empty x, y, z cells are frames without a
+    :data:`throwcli.config.DEFAULT_FPS`. Empty x, y, z cells are frames without a
     position; text that is not a number, duplicate frames or a decreasing t are an InputError.
     """
     path = Path(path)

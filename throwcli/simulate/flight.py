@@ -9,6 +9,7 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
+from throwcli import config
 from throwcli.io.atomic import write_csv
 from throwcli.io.calibration import save_calibration
 from throwcli.simulate import physics, render, scene
@@ -22,8 +23,8 @@ GAIN_FLICKER = 0.02  # frame-to-frame gain, uniform +-2 %
 MAX_FLIGHT_FRAMES = 110  # simulated frames after launch (the ball has left the view by then)
 SILHOUETTE_POINTS = 64
 #: the catch zone written to flight.toml: the ball passes through it in the last ~10 frames
-CATCH_ZONE_CENTRE = (0.25, 0.0, 1.2)
-CATCH_ZONE_RADIUS = 0.3
+CATCH_ZONE_CENTRE = config.CATCH_ZONE_CENTRE
+CATCH_ZONE_RADIUS = config.CATCH_ZONE_RADIUS
 RADIUS_PROFILE_CHUNK = 10
 #: the flight ends where the ball reaches the catch point (x of the zone's centre) or leaves a frame
 CATCH_PLANE_X = CATCH_ZONE_CENTRE[0]

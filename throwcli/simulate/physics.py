@@ -21,12 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-# --- tennis ball and air -----------------------------------------------------------------
-BALL_MASS_KG = 0.057
-BALL_RADIUS_M = 0.0335
-DRAG_COEFFICIENT = 0.55
-AIR_DENSITY = 1.2  # kg/m^3, room temperature at sea level
-GRAVITY = 9.81  # m/s^2
+from throwcli import config
+
+# --- tennis ball and air: the same ball and air as the rest of throwcli (config) -------------
+BALL_MASS_KG = config.BALL_MASS_KG
+BALL_RADIUS_M = config.BALL_RADIUS_M
+DRAG_COEFFICIENT = config.BALL_DRAG_COEFFICIENT
+AIR_DENSITY = config.AIR_DENSITY_KG_M3
+GRAVITY = config.GRAVITY_M_S2
 
 # --- launch distribution (thesis 3.1: coil-based throwing device) ------------------------
 LAUNCH_POINT = (2.5, 0.0, 0.8)  # m, world; 2.5 m in front of the robot base

@@ -17,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from throwcli import config
 from throwcli.camera import Camera, StereoCalibration
 
 IMAGE_SIZE = (2048, 800)  # width, height (the cameras' 110 FPS mode)
-FPS = 110.0
+FPS = config.DEFAULT_FPS  # the thesis's cameras
 BASELINE_M = 0.92
 RIG_CENTRE = (-0.5, 0.0, 1.2)  # midpoint between the optical centres, world m
 PITCH_DEG = 2.0  # up: the flight then crosses the middle of the frames

@@ -455,7 +455,7 @@ def ransac_pair_prepared(points, n_points, shape, rmins, rmaxs, trials, seed, in
 
     ``points (2, N, 2)`` C-contiguous int32 inside ``shape``, ``n_points (2,)`` int64 in
     ``[0, N]``, ``rmins/rmaxs (2,)`` float64 and ``out (2, 5)`` C-contiguous float64 as
-    the Canny stage and :class:`~throwcli.detect_impl.CpuImpl` make them; the result is
+    the Canny stage and :class:`~throwcli.detect.cpu.CpuImpl` make them; the result is
     exactly :func:`ransac_pair`'s.
     """
     return _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, None, out, workspace)

@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from throwcli import config
-from throwcli.cli_base import app, choice, console, err_console, guarded, progress_enabled
+from throwcli.cli.base import choice, console, err_console, guarded, parse_profile, parse_range, progress_enabled
 from throwcli.config import DetectParams
 from throwcli.errors import InputError, UsageError
 from throwcli.io.atomic import write_csv
@@ -23,38 +23,6 @@ THRESHOLD_MODES = ("default", "auto", "fixed", "profile")
 BACKGROUND_MODES = ("gate", "subtract", "subtract-gate")
 
 
-def parse_range(text: str | None, option: str) -> tuple[float, float] | None:
-    """``"10:70"`` -> (10.0, 70.0)."""
-    if text is None:
-        return None
-    try:
-        a, b = (float(v) for v in text.replace(",", ":").split(":"))
-    except ValueError:
-        raise UsageError(f"{option} must look like MIN:MAX, got '{text}'") from None
-    if not (np.isfinite(a) and np.isfinite(b)) or a <= 0 or b < a:
-        raise UsageError(f"{option} must satisfy 0 < MIN <= MAX, got '{text}'")
-    return (a, b)
-
-
-def parse_profile(text: str | None, option: str) -> list[tuple[int, int, float, float]]:
-    """``"0-30:15:40,31-90:20:60"`` -> [(0, 30, 15, 40), (31, 90, 20, 60)]."""
-    if not text:
-        return []
-    out = []
-    for part in text.split(","):
-        try:
-            frames, a, b = part.split(":")
-            first, last = (int(v) for v in frames.split("-"))
-            a_f, b_f = float(a), float(b)
-        except ValueError:
-            raise UsageError(f"{option} entries must look like FIRST-LAST:A:B, got '{part}'") from None
-        if last < first or a_f < 0 or b_f < a_f:
-            raise UsageError(f"{option} entry '{part}' is not ordered (FIRST <= LAST, 0 <= A <= B)")
-        out.append((first, last, a_f, b_f))
-    return out
-
-
-@app.command("detect")
 @guarded
 def detect_cmd(
     flight: Path = typer.Argument(..., help="Flight folder (flight.toml, offsets.csv, left/, right/, ...)."),
@@ -79,7 +47,7 @@ def detect_cmd(
     plots: bool = typer.Option(False, "--plots", help="Write PNGs of the 3D track and of a few frames."),
 ) -> None:
     """Find the ball in every frame of FLIGHT and write tracks.csv (one row per frame)."""
-    from throwcli.pipeline import detect_flight
+    from throwcli.detect.frame import detect_flight
     from throwcli.io.flight import load_flight
 
     params = DetectParams(
@@ -117,7 +85,7 @@ def detect_cmd(
         result = detect_flight(fl, params)
     path = write_csv(result.tracks, out_dir / "tracks.csv")
     if plots:
-        from throwcli.plots import plot_detection
+        from throwcli.plots.detect import plot_detection
 
         for p in plot_detection(result, fl, out_dir):
             err_console.print(f"wrote {p}", markup=False, highlight=False)
@@ -145,44 +113,3 @@ def _print_summary(result, path: Path) -> None:
         t.add_row("coordinates", "left camera frame (calibration has no world transform)")
     t.add_row("tracks", str(path))
     console.print(t)
-
-
-@app.command("triangulate")
-@guarded
-def triangulate_cmd(
-    calibration: Path = typer.Argument(..., help="OpenCV FileStorage (.yaml/.yml/.json/.xml) or Bouguet Calib_Results_stereo.mat."),
-    pixels: Path = typer.Argument(..., help="CSV with left_u,left_v,right_u,right_v (distorted full-frame pixels)."),
-    out: Path = typer.Option(None, "--out", help="Output CSV (default: <pixels stem>_points.csv beside it)."),
-    method: str = typer.Option("dlt", help="dlt | midpoint."),
-    world_from_left: str = typer.Option(None, help="16 comma-separated numbers (row-major 4x4) for calibrations without one."),
-) -> None:
-    """Triangulate pixel pairs; adds x,y,z (left camera frame) and xw,yw,zw where a world transform is known."""
-    from throwcli.io.calibration import load_calibration
-    from throwcli.io.table import read_numeric_csv
-    from throwcli.stages.stereo import METHODS, triangulate
-
-    method = choice(method, METHODS, "--method")
-    W = None
-    if world_from_left is not None:
-        try:
-            W = np.array([float(v) for v in world_from_left.split(",")], dtype=np.float64)
-        except ValueError:
-            raise UsageError("--world-from-left must be 16 comma-separated numbers") from None
-        if W.size != 16:
-            raise UsageError(f"--world-from-left must have 16 numbers, got {W.size}")
-        W = W.reshape(4, 4)
-    calib = load_calibration(calibration, world_from_left=W)
-    df = read_numeric_csv(pixels, required=["left_u", "left_v", "right_u", "right_v"])
-    tri = triangulate(calib, df[["left_u", "left_v"]].to_numpy(), df[["right_u", "right_v"]].to_numpy(), method=method)
-    res = df.copy()
-    res["x"], res["y"], res["z"] = tri.X_left.T
-    if tri.X_world is not None:
-        res["xw"], res["yw"], res["zw"] = tri.X_world.T
-    res["residual_px"] = tri.residual
-    out_path = out if out is not None else pixels.with_name(pixels.stem + "_points.csv")
-    write_csv(res, out_path)
-    console.print(
-        f"triangulated {len(res)} point(s) with {method}; median residual {np.median(tri.residual):.3f} px"
-        + ("" if tri.X_world is not None else "; no world transform") + f" -> {out_path}",
-        highlight=False,
-    )

@@ -1,6 +1,6 @@
-"""The CUDA frame detector behind :class:`throwcli.pipeline.FrameDetector` (``--backend cuda``).
+"""The CUDA frame detector behind :class:`throwcli.detect.frame.FrameDetector` (``--backend cuda``).
 
-Same calls and results as :class:`throwcli.detect_impl.CpuImpl`: ``circles`` runs
+Same calls and results as :class:`throwcli.detect.cpu.CpuImpl`: ``circles`` runs
 background subtraction and Canny for both images in one launch per kernel, then RANSAC
 (both images in one launch, one block each) or Hough on the device; the small results
 come back through page-locked buffers and the least-squares refinement runs on the host
@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from throwcli import config
-from throwcli.detect_impl import _Base, frame_seed
+from throwcli.detect.cpu import _Base, frame_seed
 from throwcli.types import CIRCLE_BAD_WINDOW, CIRCLE_NO_EDGES, CIRCLE_TOO_FEW, CircleFit
 
 

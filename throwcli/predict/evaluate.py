@@ -24,7 +24,7 @@ answered queries / applicable queries (an answer is a finite predicted position)
 Methods: k-NN (positions and deltas, k = 1, 3, 5, unweighted and weighted, P_or 0 and 20),
 named ``knn-<mode>-k<k>-<u|w>-or<P>``; deltas with weights fitted to the observed window
 (``knn-deltas-k<k>-fit-or20``, k = 5, 8, 12, see :func:`throwcli.predict.fit_weights`); and the baselines ``poly2``, ``drag``, ``kalman``
-(:mod:`throwcli.baselines`).
+(:mod:`throwcli.predict.baselines`).
 """
 
 from __future__ import annotations
@@ -37,10 +37,10 @@ import numpy as np
 import pandas as pd
 
 from throwcli import config
-from throwcli.baselines import BASELINES, baseline_predict
+from throwcli.predict.baselines import BASELINES, baseline_predict
 from throwcli.io.atomic import write_csv
 from throwcli.io.database import ReferenceDB, load_database
-from throwcli.predict import PredictParams, catch_zone_entry, interpolate_path, knn_predict
+from throwcli.predict.predictor import PredictParams, catch_zone_entry, interpolate_path, knn_predict
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ def _flight_queries(folder: Path, fps_default: float | None) -> tuple[list[Query
     if not toml.is_file():
         raise InputError(folder, "not a flight folder (no flight.toml)")
     meta = tomllib.loads(toml.read_text())
-    fps = float(meta.get("fps", fps_default or config.PREDICT_DEFAULT_FPS))
+    fps = float(meta.get("fps", fps_default or config.DEFAULT_FPS))
     tpath = folder / "truth.csv"
     if not tpath.is_file():
         raise InputError(folder, "no truth.csv to evaluate against")
@@ -177,7 +177,7 @@ def run_evaluation(
         flight_fps = flight_fps or ffps
         flight_q.extend(qs)
     db = load_database(db_path, fps=fps or flight_fps)
-    dfps = float(fps or flight_fps or db.fps or config.PREDICT_DEFAULT_FPS)
+    dfps = float(fps or flight_fps or db.fps or config.DEFAULT_FPS)
     T = db.n_trajectories
     pick = np.arange(T) if max_queries == 0 or max_queries >= T else np.unique(np.linspace(0, T - 1, max_queries).round().astype(int))
     queries = [Query("loo", db.ids[i], db.trajectory(i).copy(), db.trajectory(i), dfps, exclude=int(i)) for i in pick]
@@ -223,7 +223,7 @@ def run_evaluation(
     write_csv(table, out / "evaluation.csv")
     write_csv(raw.drop(columns=["icpt_ok"]), out / "evaluation_queries.csv")
     if plots:
-        from throwcli.plots_predict import plot_evaluation
+        from throwcli.plots.predict import plot_evaluation
 
         plot_evaluation(table, out / "evaluation.png")
     return EvaluationResult(table, raw, len(pick), len(flight_q), time.perf_counter() - t_start)

@@ -8,13 +8,12 @@ from typing import Optional
 
 import typer
 
-from throwcli.cli_base import app, console, err_console, guarded, progress_enabled
+from throwcli.cli.base import console, err_console, guarded, progress_enabled
 from throwcli.errors import UsageError
 
 
-@app.command("simulate")
 @guarded
-def simulate_command(
+def simulate_cmd(
     out: Path = typer.Argument(..., help="Output folder: gets flight_000/, flight_001/, ... and reference_db.csv."),
     flights: int = typer.Option(1, "--flights", help="Number of flights to render (0: database only)."),
     seed: int = typer.Option(0, "--seed", help="Seed of everything; the same seed writes the same bytes."),

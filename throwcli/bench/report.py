@@ -187,7 +187,7 @@ def _stage_table(b: _Bench) -> str:
 def _replay_per_frame_stats(b: _Bench) -> str:
     """Replays of the per-frame median and minimum over the repeats (from timings.csv): what a
     quieter machine would see, since the repeats' worst stalls come from other jobs."""
-    from throwcli import realtime as RT
+    from throwcli.bench import realtime as RT
 
     p = b.dir / "timings.csv"
     if not p.is_file():

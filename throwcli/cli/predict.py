@@ -10,25 +10,8 @@ import numpy as np
 import typer
 
 from throwcli import config
-from throwcli.cli_base import app, choice, console, err_console, guarded, progress_enabled
+from throwcli.cli.base import choice, console, err_console, guarded, parse_triple, progress_enabled, say
 from throwcli.errors import InputError, ThrowcliError, UsageError
-
-
-def _say(text: str) -> None:
-    """One summary line, never wrapped (logs and pipes keep whole lines)."""
-    console.print(text, soft_wrap=True)
-
-
-def _triple(text: str | None, option: str) -> tuple[float, float, float] | None:
-    if text is None:
-        return None
-    try:
-        vals = tuple(float(v) for v in text.replace(" ", "").split(","))
-    except ValueError:
-        raise UsageError(f"{option} needs X,Y,Z numbers; got '{text}'") from None
-    if len(vals) != 3 or not all(np.isfinite(vals)):
-        raise UsageError(f"{option} needs three finite numbers X,Y,Z; got '{text}'")
-    return vals  # type: ignore[return-value]
 
 
 def _flight_toml(folder: Path) -> dict:
@@ -75,14 +58,14 @@ def _load_input(inp: Path, fps: float | None):
     if inp.is_dir():
         meta = _flight_toml(inp)
         try:
-            from throwcli.pipeline import detect_flight  # the lead's detect pipeline
+            from throwcli.detect.frame import detect_flight  # the lead's detect pipeline
         except ImportError:
             raise ThrowcliError(
-                f"{inp}: predicting from a flight folder needs the detect pipeline (throwcli.pipeline.detect_flight), "
+                f"{inp}: predicting from a flight folder needs the detect pipeline (throwcli.detect.frame.detect_flight), "
                 "which is not available in this build; run `throwcli detect` and pass its tracks.csv"
             ) from None
         res = detect_flight(inp, params=None)
-        flight_fps = float(meta.get("fps", fps or config.PREDICT_DEFAULT_FPS))
+        flight_fps = float(meta.get("fps", fps or config.DEFAULT_FPS))
         return observation_from_frame(res.tracks, inp / "tracks.csv", fps or flight_fps), meta
     if not inp.exists():
         raise InputError(inp, "no such file or folder")
@@ -99,7 +82,6 @@ def _load_input(inp: Path, fps: float | None):
     return load_observation(inp, fps), meta
 
 
-@app.command("predict")
 @guarded
 def predict_cmd(
     input: Path = typer.Argument(..., help="A flight folder, a tracks.csv, or any CSV with t,x,y,z (optional frame)."),
@@ -126,13 +108,13 @@ def predict_cmd(
     from throwcli.io.atomic import write_csv
     from throwcli.io.database import load_database
     from throwcli.io.tracks import load_truth
-    from throwcli.predict import PredictParams, predict_progressive, result_tables, truth_errors
+    from throwcli.predict.predictor import PredictParams, predict_progressive, result_tables, truth_errors
 
     mode = choice(mode, ("positions", "deltas"), "--mode")
     resample = choice(resample, ("linear", "cubic"), "--resample")
     if fps is not None and not fps > 0:
         raise UsageError(f"--fps must be positive; got {fps}")
-    centre_opt = _triple(catch_centre, "--catch-centre")
+    centre_opt = parse_triple(catch_centre, "--catch-centre")
     obs, meta = _load_input(input, fps)
     c_toml, r_toml = _catch_zone_from_toml(meta, input if input.is_dir() else Path("flights") / input.parent.name)
     params = PredictParams(
@@ -174,7 +156,7 @@ def predict_cmd(
         errs = truth_errors(res, load_truth(truth_path))
         write_csv(errs, out_dir / "prediction_errors.csv")
     if plots:
-        from throwcli.plots_predict import plot_errors, plot_predictions
+        from throwcli.plots.predict import plot_errors, plot_predictions
 
         plot_predictions(res, ref, out_dir / "prediction.png")
         if errs is not None:
@@ -182,89 +164,34 @@ def predict_cmd(
 
     n_pred = len(res.predictions)
     per = np.array([p.compute_s for p in res.predictions]) * 1e3
-    _say(f"[bold]predict[/bold] {input} against {db} ({ref.n_trajectories} trajectories, {obs.fps:g} fps)")
-    _say(
+    say(f"[bold]predict[/bold] {input} against {db} ({ref.n_trajectories} trajectories, {obs.fps:g} fps)")
+    say(
         f"  {len(obs)} frames ({int(obs.valid.sum())} with a position); {n_pred} predictions "
         f"(observed {params.min_observed}..{len(obs)}), k={k} {mode} P_or={out_of_range:g}% {'fitted weights' if fit else 'weighted' if weighted else 'unweighted'}"
     )
     if n_pred:
-        _say(f"  compute per prediction: median {np.median(per):.3f} ms, max {per.max():.3f} ms; total {elapsed:.2f} s")
+        say(f"  compute per prediction: median {np.median(per):.3f} ms, max {per.max():.3f} ms; total {elapsed:.2f} s")
         fb = sum(p.fallback for p in res.predictions)
         if fb:
-            _say(f"  {fb} predictions fell back to the drag model (no reference admitted a shift)")
+            say(f"  {fb} predictions fell back to the drag model (no reference admitted a shift)")
     first = res.first_catchable
     zone = f"zone centre ({', '.join(f'{v:g}' for v in params.catch_centre)}) r={params.catch_radius:g} m"
     if first is not None:
-        _say(
+        say(
             f"  catch possible from observed frame {first.observed} (frame {obs.frames[first.observed - 1]}): "
             f"t_estimate {first.t_estimate:.4f} s + t_move {params.t_move:g} s <= t_flight {first.intercept.t:.4f} s; {zone}"
         )
     elif len(icpt_df):
-        _say(f"  the predicted path enters the catch zone, but never early enough for t_move {params.t_move:g} s; {zone}")
+        say(f"  the predicted path enters the catch zone, but never early enough for t_move {params.t_move:g} s; {zone}")
     else:
-        _say(f"  no prediction enters the catch zone ({zone})")
+        say(f"  no prediction enters the catch zone ({zone})")
     if errs is not None:
         show = errs.dropna(subset=["end_error"])
         for n in sorted({params.min_observed, 10, 15, 20, 30, int(errs["observed"].max())}):
             row = show[show["observed"] == n]
             if len(row):
                 r = row.iloc[0]
-                _say(
+                say(
                     f"  error vs truth after {n:3d} frames: end {r.end_error * 1e3:7.1f} mm, intercept {r.intercept_error * 1e3:7.1f} mm, mean {r.mean_error * 1e3:7.1f} mm"
                 )
-    _say(f"  wrote {out_dir}/predictions.csv, matches.csv, intercept.csv" + (", prediction_errors.csv" if errs is not None else ""))
-
-
-@app.command("evaluate")
-@guarded
-def evaluate_cmd(
-    more_flights: Optional[List[Path]] = typer.Argument(None, help="More flight folders (so that `--flights F1 F2 ...` works).", show_default=False),
-    db: Path = typer.Option(..., "--db", help="Reference database CSV."),
-    flights: Optional[List[Path]] = typer.Option(None, "--flights", help="Flight folders with truth.csv (repeatable; or several after one --flights)."),
-    observed: str = typer.Option(",".join(str(n) for n in config.EVAL_OBSERVED), "--observed", help="Observed counts n, comma-separated."),
-    out: Path = typer.Option(Path("results/evaluation"), "--out", help="Output folder."),
-    max_queries: int = typer.Option(config.EVAL_MAX_QUERIES, "--max-queries", help="Leave-one-out queries (evenly subsampled; 0 = all)."),
-    fps: Optional[float] = typer.Option(None, "--fps", help="Frame rate (default: the flights', else the database's, else 110)."),
-    catch_centre: Optional[str] = typer.Option(None, "--catch-centre", help="Catch zone centre X,Y,Z (m)."),
-    catch_radius: Optional[float] = typer.Option(None, "--catch-radius", help="Catch zone radius (m)."),
-    methods: Optional[str] = typer.Option(None, "--methods", help="Comma-separated subset of method names (default: all)."),
-    plots: bool = typer.Option(False, "--plots", help="Write evaluation.png."),
-) -> None:
-    """Leave-one-out and flight evaluation of k-NN prediction against the baselines."""
-    from throwcli.evaluate import default_methods, run_evaluation
-
-    try:
-        ns = sorted({int(v) for v in observed.split(",") if v.strip()})
-    except ValueError:
-        raise UsageError(f"--observed needs comma-separated integers; got '{observed}'") from None
-    if not ns or min(ns) < 2:
-        raise UsageError("--observed counts must be >= 2")
-    if max_queries < 0:
-        raise UsageError("--max-queries must be >= 0")
-    centre = _triple(catch_centre, "--catch-centre") or config.CATCH_ZONE_CENTRE
-    radius = catch_radius if catch_radius is not None else config.CATCH_ZONE_RADIUS
-    if not radius > 0:
-        raise UsageError("--catch-radius must be positive")
-    all_methods = default_methods()
-    if methods:
-        want = [m.strip() for m in methods.split(",") if m.strip()]
-        unknown = [m for m in want if m not in all_methods]
-        if unknown:
-            raise UsageError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(all_methods)}")
-        sel = {m: all_methods[m] for m in want}
-    else:
-        sel = all_methods
-    res = run_evaluation(db, list(flights or []) + list(more_flights or []), ns, out, max_queries=max_queries, fps=fps, centre=centre, radius=radius, methods=sel, plots=plots)
-    table = res.table
-    _say(f"[bold]evaluate[/bold] {db}: {res.n_loo} leave-one-out queries, {res.n_flights} flight queries, n = {', '.join(map(str, ns))} ({res.elapsed_s:.1f} s)")
-    for source in table["source"].unique():
-        sub = table[(table["source"] == source) & (table["metric"] == "end")]
-        if not len(sub):
-            continue
-        _say(f"  {source}: median end-point error (mm) by n")
-        piv = sub.pivot(index="method", columns="n", values="median") * 1e3
-        cov = sub.pivot(index="method", columns="n", values="coverage")
-        for mth in piv.index:
-            vals = "  ".join(f"{piv.loc[mth, n]:8.1f}" for n in piv.columns)
-            _say(f"    {mth:34s} {vals}   coverage {cov.loc[mth].min():.0%}")
-    _say(f"  wrote {out}/evaluation.csv" + (f", {out}/evaluation.png" if plots else ""))
+    say(f"  wrote {out_dir}/predictions.csv, matches.csv, intercept.csv" + (", prediction_errors.csv" if errs is not None else ""))

@@ -9,7 +9,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from throwcli import config
-from throwcli.cli_base import app, choice, console, err_console, guarded, progress_enabled
+from throwcli.cli.base import choice, console, err_console, guarded, progress_enabled
 from throwcli.errors import UsageError
 from throwcli.io.atomic import write_csv
 
@@ -47,7 +47,7 @@ class _Bar:
 
 
 def _parse_sweeps(sweep: list[str] | None, sweeps: str | None) -> list[str]:
-    from throwcli.bench import SWEEPS
+    from throwcli.bench.harness import SWEEPS
 
     names: list[str] = []
     for item in list(sweep or []) + ([sweeps] if sweeps else []):
@@ -64,7 +64,6 @@ def _parse_sweeps(sweep: list[str] | None, sweeps: str | None) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-@app.command("bench")
 @guarded
 def bench_cmd(
     flights: list[Path] = typer.Argument(..., help="One or more flight folders."),
@@ -102,11 +101,11 @@ def bench_cmd(
 
     import numpy as np
 
-    from throwcli import bench as B
-    from throwcli import realtime as RT
+    from throwcli.bench import harness as B
+    from throwcli.bench import realtime as RT
     from throwcli.config import DetectParams
     from throwcli.io.database import load_database
-    from throwcli.predict import PredictParams
+    from throwcli.predict.predictor import PredictParams
 
     if repeat < 1:
         raise UsageError(f"--repeat must be at least 1; got {repeat}")
@@ -248,13 +247,13 @@ def bench_cmd(
 
 
 def _resolved(ff, params):
-    from throwcli.pipeline import resolve_params
+    from throwcli.detect.frame import resolve_params
 
     return resolve_params(ff.flight, params)
 
 
 def _plots(out_dir: Path, timings, summary, sw) -> list[Path]:
-    from throwcli import plots_bench as P
+    from throwcli.plots import bench as P
 
     made = []
     titles = {
@@ -335,20 +334,3 @@ def _print_summary(result, summary, ratio, replays_df, rates, tp, out_dir, meta)
     if tp is not None:
         console.print(f"throughput: {tp.fps:.0f} frames/s with {tp.workers} worker(s) ({tp.frames} frames in {tp.wall_s:.2f} s)", highlight=False)
     console.print(f"wrote {out_dir}/", highlight=False)
-
-
-@app.command("report")
-@guarded
-def report_cmd(
-    bench_dir: list[Path] = typer.Option(None, "--bench-dir", help="Folders written by throwcli bench (default: every results/bench/*/ with timings.csv)."),
-    out: Path = typer.Option(Path("docs/results.md"), "--out", help="The results page to (re)write."),
-    figures: Path = typer.Option(None, "--figures", help="Where the page's figures are copied (default: <out stem>_figures/ beside it)."),
-) -> None:
-    """Regenerate the results page (thesis chapter 4 tables and figures, ours beside the thesis's)."""
-    from throwcli.report import build_report, find_bench_dirs
-
-    dirs = list(bench_dir) if bench_dir else find_bench_dirs(Path("results") / "bench")
-    if not dirs:
-        raise UsageError("no bench results: run throwcli bench first or pass --bench-dir")
-    path, n_fig = build_report(dirs, out, figures)
-    console.print(f"wrote {path} ({len(dirs)} bench folder(s), {n_fig} figure(s))", highlight=False)

@@ -44,7 +44,7 @@ import pandas as pd
 from numba import njit
 
 from throwcli import config
-from throwcli.baselines import drag_predict
+from throwcli.predict.baselines import drag_predict
 from throwcli.errors import UsageError
 from throwcli.io.database import ReferenceDB
 from throwcli.io.tracks import Observation, Truth

@@ -5,7 +5,7 @@ Everything here returns plain dataclasses and DataFrames; the command prints and
 
 Stages (``timings.csv`` column ``stage``; ``ms`` per stereo frame, both images)
 ----------------------------------------------------------------------------------
-Pipeline stages, timed inside :meth:`throwcli.pipeline.FrameDetector.detect` (the CUDA
+Pipeline stages, timed inside :meth:`throwcli.detect.frame.FrameDetector.detect` (the CUDA
 backend synchronises before its clocks stop):
 
 ``prepare``      copying the subimages and parameters into the per-flight buffers
@@ -231,7 +231,7 @@ def load_frames(flight: Flight | str | Path) -> FlightFrames:
 
 
 def _predict_params(opts: BenchOptions):
-    from throwcli.predict import PredictParams
+    from throwcli.predict.predictor import PredictParams
 
     p = opts.predict if opts.predict is not None else PredictParams()
     return p
@@ -325,7 +325,7 @@ class _Runner:
     """One backend's detector (and predictor) for one flight."""
 
     def __init__(self, ff: FlightFrames, params: DetectParams, backend: str, db, pparams, min_observed: int):
-        from throwcli.pipeline import FrameDetector, resolve_params
+        from throwcli.detect.frame import FrameDetector, resolve_params
 
         p = resolve_params(ff.flight, params)
         p.backend = backend
@@ -339,7 +339,7 @@ class _Runner:
         # what a real-time caller keeps for a flight: the predictor with its buffers
         self.predictor = self.matcher = None
         if self.db is not None:
-            from throwcli.predict import Predictor
+            from throwcli.predict.predictor import Predictor
             from throwcli.stages.knn import KnnMatcher
 
             self.predictor = Predictor(self.db, ff.flight.fps, pparams, max_observed=max(ff.n_grid, 2))
@@ -568,7 +568,7 @@ def _time(fn) -> float:
 
 def _predict_series(rows: _Rows, sweep, group, variant, x, obs, db, fps, pparams, counts, repeat, exclude=None):
     """Time knn_predict on the first ``n`` observed positions for each n in counts."""
-    from throwcli.predict import knn_predict
+    from throwcli.predict.predictor import knn_predict
 
     for n in counts:
         o = obs[:n]
@@ -587,7 +587,7 @@ def sweep_db_size(so: SweepOptions, fps: float = 110.0, progress=None) -> pd.Dat
     from dataclasses import replace
 
     from throwcli.io.database import ReferenceDB
-    from throwcli.predict import PredictParams
+    from throwcli.predict.predictor import PredictParams
 
     nmax = max(so.db_sizes)
     pos, L = dummy_trajectories(nmax + 1, 92, fps, so.seed)
@@ -611,7 +611,7 @@ def sweep_out_of_range(so: SweepOptions, db=None, fps: float = 110.0, progress=N
     The observation is the database's first trajectory, left out of the search."""
     from dataclasses import replace
 
-    from throwcli.predict import PredictParams
+    from throwcli.predict.predictor import PredictParams
 
     if db is None:
         rng = np.random.default_rng(so.seed)
@@ -634,7 +634,7 @@ def sweep_knn_large(so: SweepOptions, fps: float = 110.0, progress=None) -> pd.D
     from dataclasses import replace
 
     from throwcli.io.database import ReferenceDB
-    from throwcli.predict import PredictParams, knn_predict
+    from throwcli.predict.predictor import PredictParams, knn_predict
     from throwcli.stages.knn import knn_match
 
     n = int(so.knn_large_n)
@@ -712,7 +712,7 @@ def sweep_variants(ff: FlightFrames, info: list[FrameInfo], so: SweepOptions, pa
     """
     from dataclasses import replace
 
-    from throwcli.predict import PredictParams, knn_predict
+    from throwcli.predict.predictor import PredictParams, knn_predict
     from throwcli.stages.canny import CannyWorkspace, edges_pair
     from throwcli.stages.hough import HoughWorkspace, hough_circle
     from throwcli.stages.ransac import RansacWorkspace, ransac_circle
@@ -877,7 +877,7 @@ def _worker_init(paths, params_dict, db_path, fps_db, barrier):
             if key not in db_cache:
                 db_cache[key] = load_database(db_path, fps=key)
             db = db_cache[key]
-        from throwcli.predict import PredictParams
+        from throwcli.predict.predictor import PredictParams
 
         pp = PredictParams()
         r = _Runner(ff, DetectParams(**params_dict), "cpu", db, pp, pp.min_observed)

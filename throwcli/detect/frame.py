@@ -264,7 +264,7 @@ class FrameDetector:
 
     def detect(self, frame: int, left: np.ndarray, right: np.ndarray, timings: dict[str, float] | None = None) -> FrameResult:
         """Detect and localise the ball in one stereo frame (images already loaded)."""
-        from throwcli.detect_impl import build_impl
+        from throwcli.detect.cpu import build_impl
 
         e = self.flight.entries[frame]
         t = frame / self.flight.fps

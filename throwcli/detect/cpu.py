@@ -1,4 +1,4 @@
-"""Per-backend frame detectors behind :class:`throwcli.pipeline.FrameDetector`.
+"""Per-backend frame detectors behind :class:`throwcli.detect.frame.FrameDetector`.
 
 Each implementation owns the buffers of one flight (built at the first frame's size) and
 offers the same three calls: ``circles`` (background subtraction, Canny and circle detection
@@ -20,7 +20,7 @@ def build_impl(det, shape: tuple[int, int]):
     if det.backend == "opencv":
         return OpencvImpl(det, shape)
     if det.backend == "cuda":
-        from throwcli.detect_cuda import CudaImpl
+        from throwcli.detect.cuda import CudaImpl
 
         return CudaImpl(det, shape)
     return CpuImpl(det, shape)
