@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from throwcli import config
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
@@ -25,7 +27,8 @@ sys.path.insert(0, str(REPO / "tests"))
 def frame(tmp_path_factory):
     from throwcli.bench import harness as B
     from throwcli.config import DetectParams
-    from throwcli.detect.frame import FrameDetector, resolve_params
+    from throwcli.detect.flight import resolve_params
+    from throwcli.detect.frame import FrameDetector
 
     path = REPO / "flights" / "sample_plain"
     if not path.is_dir():
@@ -42,14 +45,14 @@ def frame(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def db():
-    from throwcli.bench import harness as B
+    from throwcli.bench.sweeps import dummy_database
 
     p = REPO / "reference_db" / "reference_db.csv"
     if p.is_file():
         from throwcli.io.database import load_database
 
-        return load_database(p, fps=110.0)
-    return B.dummy_database(188)
+        return load_database(p, fps=config.DEFAULT_FPS)
+    return dummy_database(188)
 
 
 def _sub(ff, k):
@@ -99,7 +102,7 @@ def test_detect_frame(benchmark, frame, backend):
     det.detect(fr, left, right)
 
     def run():
-        det.history.clear()
+        det.reset()
         det.detect(fr, left, right)
 
     benchmark(run)
@@ -127,12 +130,13 @@ def test_ransac_pair(benchmark, frame):
 @pytest.mark.benchmark(group="prediction")
 @pytest.mark.parametrize("observed", [20, 50])
 def test_predict_reference_db(benchmark, db, observed):
-    from throwcli.predict.predictor import PredictParams, knn_predict
+    from throwcli.predict.predictor import Predictor
+    from throwcli.config import PredictParams
 
     obs = db.trajectory(0)[:observed].copy()
-    p = PredictParams()
-    knn_predict(obs, db, 110.0, p, exclude=[0])
-    benchmark(lambda: knn_predict(obs, db, 110.0, p, exclude=[0]))
+    predictor = Predictor(db, config.DEFAULT_FPS, PredictParams(), exclude=[0])
+    predictor.query(obs)
+    benchmark(lambda: predictor.query(obs))
 
 
 @pytest.mark.benchmark(group="prediction")

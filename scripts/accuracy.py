@@ -25,7 +25,7 @@ import pandas as pd
 from throwcli.config import DetectParams
 from throwcli.io.atomic import write_csv, write_text
 from throwcli.io.flight import load_flight
-from throwcli.detect.frame import detect_flight
+from throwcli.detect.flight import detect_flight
 from throwcli.simulate import simulate
 from throwcli.stages.smoothing import tracking_error
 
@@ -50,7 +50,7 @@ def run(seeds: list[int], out: Path, clutter: bool = True) -> pd.DataFrame:
         for seed in seeds:
             sim = simulate(Path(tmp) / f"s{seed}", flights=1, seed=seed, db_size=0, clutter=clutter)
             fl = load_flight(sim.flights[0])
-            truth = fl.truth.set_index("frame")
+            truth = fl.truth
             for name, opts in CONDITIONS.items():
                 t0 = time.perf_counter()
                 res = detect_flight(fl, DetectParams(threshold_mode="default", **opts))
@@ -60,11 +60,11 @@ def run(seeds: list[int], out: Path, clutter: bool = True) -> pd.DataFrame:
                 te = np.nan
                 if ok.sum() >= 5:
                     te = tracking_error(tr.t[ok].to_numpy(), tr.loc[ok, ["x", "y", "z"]].to_numpy())
-                for _, r in tr.iterrows():
+                true = truth.lookup(tr.frame.to_numpy())
+                for i, r in enumerate(tr.itertuples(index=False)):
                     err = np.nan
-                    if r.status == "ok" and r.frame in truth.index:
-                        tx = truth.loc[r.frame]
-                        err = float(np.sqrt((r.x - tx.x) ** 2 + (r.y - tx.y) ** 2 + (r.z - tx.z) ** 2))
+                    if r.status == "ok" and np.isfinite(true[i, 0]):
+                        err = float(np.sqrt((r.x - true[i, 0]) ** 2 + (r.y - true[i, 1]) ** 2 + (r.z - true[i, 2]) ** 2))
                     rows.append(dict(seed=seed, condition=name, frame=int(r.frame), status=r.status,
                                      error_m=err, tracking_error_m=te, wall_s=wall))
                 print(f"seed {seed} {name}: ok {ok.mean():.3f}, median {np.nanmedian([x['error_m'] for x in rows[-len(tr):]]) * 1000:.2f} mm", flush=True)

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 import naive
+from throwcli import config
 
 
 def _frame(seed: int = 0, h: int = 120, w: int = 140):
@@ -211,7 +212,7 @@ COMPARISONS: dict[str, Comparison] = {
     ),
     "hough_votes": Comparison(
         _hough_inputs, naive.hough_accumulator_ref,
-        {f"cpu-{s}": _cpu_hough_votes(s) for s in ("straightforward", "edge-queue", "inverse")},
+        {f"cpu-{s}": _cpu_hough_votes(s) for s in config.HOUGH_STRATEGIES},
         elsewhere={"cuda": "throwcli.stages.hough_cuda:hough_votes"},
     ),
     "ransac_scores": Comparison(

@@ -1,6 +1,6 @@
 """Plain-numpy references for the circle stages (Hough 3.6, RANSAC 3.7, refinement) and
 synthetic test images. Deliberately simple and slow; no Numba, no code shared with the
-kernels except the pure-Python random reference in ``throwcli.stages.rng``."""
+kernels (the SplitMix64 reference here is an independent copy by design)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,22 @@ import cv2
 import numpy as np
 from scipy import ndimage, optimize
 
-from throwcli.stages.rng import reference_u64
+_MASK64 = (1 << 64) - 1
+
+
+def reference_u64(seed: int, stream: int, counter: int) -> int:
+    """Pure-Python ``random_u64(stream_key(seed, stream), counter)`` of ``throwcli.stages.rng``
+    (SplitMix64, Steele, Lea, Flood 2014), written independently of the kernels."""
+
+    def mix(z: int) -> int:
+        z &= _MASK64
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
+        return z ^ (z >> 31)
+
+    g = 0x9E3779B97F4A7C15
+    key = mix((seed & _MASK64) + g * (stream + 1))
+    return mix(key + g * (counter + 1))
 
 
 def round_half_up(v):

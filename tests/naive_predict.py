@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from throwcli.predict.predictor import _extension, _ref_at
+from throwcli.predict.kernels import extension, ref_at
 
 
 def predict_full_horizon(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, fps, g, kd):
@@ -21,13 +21,13 @@ def predict_full_horizon(db, lengths, traj, shift, delta, w, deltas, anchor_idx,
         n_ext = j_max - L + 2
         if n_ext < 2:
             n_ext = 2
-        ext = _extension(db, t, L, n_ext, fps, g, kd)
+        ext = extension(db, t, L, n_ext, fps, g, kd)
         base = np.zeros(3)
         if deltas:
             for c in range(3):
-                base[c] = anchor_pos[c] - _ref_at(db, t, L, ext, anchor_idx + s, c)
+                base[c] = anchor_pos[c] - ref_at(db, t, L, ext, anchor_idx + s, c)
         for f in range(f_first, f_last + 1):
             x = f + s
             for c in range(3):
-                out[f - f_first, c] += w[i] * (base[c] + _ref_at(db, t, L, ext, x, c))
+                out[f - f_first, c] += w[i] * (base[c] + ref_at(db, t, L, ext, x, c))
     return out

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from naive_canny import naive_subtract
+from throwcli.errors import ParameterError
 from throwcli.stages.background import subtract_background
 
 
@@ -50,8 +51,9 @@ def test_in_place_and_out():
 def test_offsets_outside_raise(offset):
     bg = np.zeros((400, 500), np.uint8)
     sub = np.zeros((57, 83), np.uint8)
-    with pytest.raises(ValueError, match="offset|integer"):
+    with pytest.raises(ParameterError, match="offset|integer") as err:
         subtract_background(sub, bg, *offset)
+    assert err.value.param == "offsets"
 
 
 def test_bad_arrays_raise():

@@ -10,13 +10,14 @@ import pytest
 from typer.testing import CliRunner
 
 from throwcli.bench import harness as B
+from throwcli.bench import sweeps as S
 from throwcli.cli.app import app
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def write_dummy_db(path: Path, n: int = 12, fps: float = 110.0) -> Path:
-    pos, L = B.dummy_trajectories(n, 92, fps, seed=3)
+    pos, L = S.dummy_trajectories(n, 92, fps, seed=3)
     rows = [(i, j, *pos[i, j], j / fps) for i in range(n) for j in range(L[i])]
     pd.DataFrame(rows, columns=["trajectory", "index", "x", "y", "z", "t"]).to_csv(path, index=False)
     return path
@@ -124,34 +125,47 @@ def test_summarise_and_ratios_known_numbers():
     assert len(seqs) == 2 and list(seqs[0]) == [1.0, 2.0, 3.0, 4.0]
 
 
-def test_dummy_trajectories_are_ballistic():
-    pos, L = B.dummy_trajectories(5, 92, 110.0, seed=1)
+def test_dummy_trajectories_are_the_projects_throws():
+    from throwcli import config
+    from throwcli.simulate.physics import sample_launch, simulate_trajectory
+
+    pos, L = S.dummy_trajectories(5, 92, 110.0, seed=1)
     assert pos.shape == (5, 92, 3) and (L == 92).all() and np.isfinite(pos).all()
+    # throw i is the simulator's throw model: launch i of the seed's generator, integrated
+    rng = np.random.default_rng(1)
+    for i in range(5):
+        launch = sample_launch(rng)
+        np.testing.assert_array_equal(pos[i], simulate_trajectory(launch.p0, launch.v0, launch.spin, 110.0, 92))
+    # ballistic with drag: gravity dominates, the flight towards the robot (-x) slows down
     acc = np.diff(pos, 2, axis=1) * 110.0**2
-    np.testing.assert_allclose(acc[..., 2], -9.81, atol=1e-6)
-    np.testing.assert_allclose(acc[..., :2], 0.0, atol=1e-6)
-    assert (pos[:, -1, 0] < pos[:, 0, 0]).all()  # towards the robot (-x)
-    pos2, L2 = B.dummy_trajectories(3, 92, 110.0, seed=1, lengths=[55, 70, 95])
+    assert (np.abs(acc[..., 2] + config.GRAVITY_M_S2) < 1.5).all()
+    assert (acc[..., 0] > 0).all()
+    assert (pos[:, -1, 0] < pos[:, 0, 0]).all()
+    # deterministic per seed, a larger n extends a smaller one, other seeds differ
+    np.testing.assert_array_equal(S.dummy_trajectories(3, 92, 110.0, seed=1)[0], pos[:3])
+    assert not np.array_equal(S.dummy_trajectories(5, 92, 110.0, seed=2)[0], pos)
+    pos2, L2 = S.dummy_trajectories(3, 92, 110.0, seed=1, lengths=[55, 70, 95])
     assert pos2.shape == (3, 95, 3) and list(L2) == [55, 70, 95]
     assert np.isnan(pos2[0, 55:]).all() and np.isfinite(pos2[0, :55]).all()
+    np.testing.assert_array_equal(pos2[0, :55], pos[0, :55])
 
 
 def test_hysteresis_worst_case_map_fills_the_image():
     from throwcli.stages.canny import hysteresis
 
-    m = B.hysteresis_worst_map(40, 30)
+    m = S.hysteresis_worst_map(40, 30)
     assert m[0, 0] == 2 and (m.ravel()[1:] == 1).all()
     assert (hysteresis(m) == 255).all()
 
 
 def test_sweep_db_size_small():
-    so = B.SweepOptions(repeat=1, stride=40, db_sizes=(1, 5))
-    df = B.sweep_db_size(so)
-    assert list(df.columns) == B.SWEEP_COLUMNS
+    so = S.SweepOptions(repeat=1, stride=40, db_sizes=(1, 5))
+    df = S.sweep_db_size(so)
+    assert list(df.columns) == S.SWEEP_COLUMNS
     assert set(df.x) == {1.0, 5.0} and set(df.variant) == {"positions", "deltas"}
     assert sorted(df.frame.unique()) == [5, 45, 85]
     assert np.isfinite(df.ms).all() and (df.ms >= 0).all()
-    s = B.sweep_summary(df)
+    s = S.sweep_summary(df)
     assert len(s) == 4 and (s["n"] == 3).all()
 
 
@@ -165,7 +179,8 @@ def test_usage_errors_exit_2(tmp_path):
 
     flight = write_tiny_flight(tmp_path / "tiny", n_frames=2)
     r = CliRunner()
-    for args in (["--repeat", "0"], ["--sweep", "bogus"], ["--fps", "-3"], ["--backend", "tpu"], ["--min-observed", "1"]):
+    for args in (["--repeat", "0"], ["--sweep", "bogus"], ["--fps", "-3"], ["--fps", "abc"], ["--backend", "tpu"], ["--backend", "opencv"],
+                 ["--min-observed", "1"], ["--sweep-stride", "0"], ["--deadline-ms", "0"], ["--replays", "0"]):
         res = r.invoke(app, ["bench", str(flight), "--out", str(tmp_path / "o"), *args])
         assert res.exit_code == 2, (args, res.output)
     if not cuda_available():
@@ -173,3 +188,17 @@ def test_usage_errors_exit_2(tmp_path):
         assert res.exit_code == 2 and "cuda" in res.output.lower()
     res = r.invoke(app, ["bench", str(tmp_path / "missing")])
     assert res.exit_code == 3
+
+
+def test_bench_request_errors_name_the_parameter():
+    from throwcli.bench.run import BenchRequest
+    from throwcli.errors import ParameterError
+
+    cases = ((dict(repeat=0), "repeat"), (dict(warmup=-1), "warmup"), (dict(sweep_repeat=0), "sweep_repeat"),
+             (dict(knn_large_n=0), "knn_large_n"), (dict(cli_wall=-1), "cli_wall"), (dict(fps=(110.0, -1.0)), "fps"),
+             (dict(deadline_ms=0.0), "deadline_ms"), (dict(sweeps=("bogus",)), "sweep"), (dict(workers=0), "workers"),
+             (dict(backends=()), "backend"), (dict(backends=("tpu",)), "backend"))
+    for kw, param in cases:
+        with pytest.raises(ParameterError) as e:
+            BenchRequest(flights=["unused"], **kw).validate()
+        assert e.value.param == param, kw

@@ -18,8 +18,10 @@ from naive_canny import (
     naive_subtract,
 )
 from throwcli import config
-from throwcli.stages import canny as C
-from throwcli.stages.background import subtract_background
+from throwcli.errors import ParameterError
+from throwcli.stages import _canny_hysteresis
+from throwcli.stages.background import ForegroundGate, gate_edges_pair, subtract_background
+from throwcli.stages.roi import annulus_gate_pair
 from throwcli.stages.canny import (
     CannyWorkspace,
     auto_thresholds,
@@ -168,7 +170,7 @@ def test_hysteresis_worst_case_visits_each_pixel_once():
     mapp[1, 1] = 2  # one strong corner pixel, everything else between the thresholds
     queue = np.empty(h * w, np.int32)
     queue[0] = 1 * (w + 2) + 1
-    n = C._hysteresis(mapp, queue, 1)
+    n = _canny_hysteresis.grow_edges(mapp, queue, 1)
     assert n == h * w
     assert np.unique(queue[:n]).size == n  # queued once each
     assert np.all(mapp[1:-1, 1:-1] == 2) and np.all(mapp[0] == 0) and np.all(mapp[:, -1] == 0)
@@ -293,9 +295,35 @@ def test_edges_pair_equals_two_canny_calls(auto, with_bg):
 
 def test_edges_pair_rejects_offsets_outside_background():
     subs, bgs, offs = _pair_inputs()
-    with pytest.raises(ValueError, match="inside"):
+    with pytest.raises(ParameterError, match="inside") as err:
         edges_pair(subs, bgs, np.array([[37, 20], [300, 0]]), [20, 20], [50, 50], False,
                    CannyWorkspace(300, 300))
+    assert err.value.param == "offsets"
+
+
+@pytest.mark.parametrize("auto", [False, True])
+def test_edges_pair_gates_equal_the_separate_gate_stages(auto):
+    """The fused foreground gate + annulus equal gate_edges_pair then annulus_gate_pair,
+    and a positional 5-tuple gate equals the named ForegroundGate."""
+    subs, bgs, offs = _pair_inputs()
+    annulus = np.array([[150.3, 140.7, 20.0, 40.0], [150.3, 140.7, 0.0, 0.0]])
+    ws = CannyWorkspace(300, 300, 2)
+    ref_e, ref_p, ref_n = (a.copy() for a in edges_pair(subs, None, offs, [20, 12], [50, 35], auto, ws))
+    gate_edges_pair(subs, bgs, offs, ref_e, ref_p, ref_n, config.GATE_TAU, config.GATE_BAND_PX,
+                    np.zeros((2, 300, 300), np.uint8))
+    annulus_gate_pair(ref_p, ref_n, ref_e, annulus)
+    named = ForegroundGate(bgs, offs, config.GATE_TAU, config.GATE_BAND_PX, np.zeros((2, 300, 300), np.uint8))
+    for gate in (named, tuple(named)):
+        e, p, n = edges_pair(subs, None, offs, [20, 12], [50, 35], auto, ws, gate=gate, annulus=annulus)
+        np.testing.assert_array_equal(n, ref_n)
+        np.testing.assert_array_equal(e, ref_e)
+        for k in range(2):
+            np.testing.assert_array_equal(p[k, : n[k]], ref_p[k, : ref_n[k]])
+    assert 0 < ref_n[0] and 0 < ref_n[1]
+    with pytest.raises(ParameterError) as err:
+        edges_pair(subs, None, offs, [20, 12], [50, 35], auto, ws,
+                   gate=named._replace(masks=np.zeros((2, 5, 5), np.uint8)))
+    assert err.value.param == "gate"
 
 
 def test_results_do_not_depend_on_bands_or_threads():

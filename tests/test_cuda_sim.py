@@ -94,8 +94,6 @@ def test_mode_is_as_requested(results):
 # the child: everything below runs only with --run
 # =========================================================================================
 def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
-    import types as _t
-
     import numpy as np
     from numba import cuda as _cuda_module
 
@@ -107,6 +105,18 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
     globals()["cc"] = _cc
 
     rng = np.random.default_rng(7)
+
+    def same_error(calls, param, what):
+        """Both twins raise the shared validation's ParameterError naming ``param``."""
+        from throwcli.errors import ParameterError
+
+        for call in calls:
+            try:
+                call()
+            except ParameterError as err:
+                assert err.param == param, f"{what}: {err.param!r} named instead of {param!r}"
+                continue
+            raise AssertionError(f"{what}: no ParameterError")
 
     def eq(a, b, what):
         a = np.asarray(a)
@@ -124,7 +134,18 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
     def rng_and_geometry():
         from throwcli.stages.circle_draw import count_circle_hits
         from throwcli.stages.ransac import circumcircle
-        from throwcli.stages.rng import random_index, seed_to_u64, stream_key
+        from throwcli.stages.rng import mix64, random_index, seed_to_u64, stream_key
+
+        @cuda.jit
+        def k_mix(zs, out):
+            i = cuda.grid(1)
+            if i < zs.shape[0]:
+                out[i] = cc.mix64_d(zs[i])
+
+        zs = np.array([0, 1, 12345, 2**63 + 5, 2**64 - 1, 0x9E3779B97F4A7C15], np.uint64)
+        mixed = np.zeros(zs.shape[0], np.uint64)
+        k_mix[1, 32](zs, mixed)
+        eq(np.array([mix64(z) for z in zs], np.uint64), mixed, "mix64 (rng's body on the device)")
 
         @cuda.jit
         def k_idx(keys, n, out):
@@ -179,6 +200,9 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
                 except ValueError:
                     continue
                 raise AssertionError(f"{mod.__name__} accepted offsets {bad}")
+        same_error([lambda m=m: m.subtract_background(sub, bg, 26, 0) for m in (B, G)], "offsets", "offsets")
+        same_error([lambda m=m: m.subtract_background(sub.astype(np.int16), bg, 0, 0) for m in (B, G)], "sub",
+                   "sub dtype")
 
     # ---------------------------------------------------------------------------------
     def canny():
@@ -218,6 +242,11 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
         eq(a.edges, b.edges, "constant image")
         eq([a.low, a.high], [b.low, b.high], "constant image thresholds")
         assert b.points.shape == (0, 2)
+        same_error([lambda m=m: m.canny(img, np.nan, 40) for m in (C, G)], "low", "nan threshold")
+        same_error([lambda m=m: m.canny(img[:2], 15, 40) for m in (C, G)], "image", "2-row image")
+        same_error([lambda m=m, ws=ws: m.edges_pair(subs, bgs, offs + [[0, 30], [0, 0]], [20.0, 25.0], [45.0, 60.0],
+                                                      False, ws)
+                    for m, ws, bgs in ((C, wc, (bgl, bgr)), (G, wg, (bgl, bgr)))], "offsets", "offsets outside")
 
     def canny_batch():
         from throwcli.stages import canny as C
@@ -272,6 +301,12 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
             a = H.hough_circle(img, lo, hi)
             b = G.hough_circle(img, lo, hi)
             assert a.status == b.status and not b.ok, f"{name}: CPU {a.status} != CUDA {b.status}"
+        same_error([lambda m=m: m.hough_circle(e, 4, 5, strategy="fast") for m in (H, G)], "strategy", "strategy")
+        same_error([lambda m=m: m.hough_circle(e, 4, 5, draw="bresenham") for m in (H, G)], "draw", "draw")
+        same_error([lambda m=m: m.hough_circle(e[0], 4, 5) for m in (H, G)], "edges", "1-D edges")
+        same_error([lambda m=m: m.hough_circle(e, 4, 5, points=np.array([[0, 99]])) for m in (H, G)], "points",
+                   "points outside")
+        same_error([lambda m=m: m.hough_votes(e, 5, 4) for m in (H, G)], "rmin", "empty window")
 
     # ---------------------------------------------------------------------------------
     def ransac():
@@ -346,6 +381,14 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
                     eq(a.n_compared, b.n_compared, tag + " n_compared")
                     assert np.allclose(a.distance, b.distance, rtol=0, atol=1e-6), f"{tag}: {a.distance} vs {b.distance}"
                     assert a.ids == b.ids
+        # one DeviceMatcher (the database uploaded once) answers every observation as the CPU does
+        for mode in K.MODES:
+            dm = G.DeviceMatcher(db, k=3, mode=mode, out_of_range_pct=20.0)
+            cm = K.KnnMatcher(db, k=3, mode=mode, out_of_range_pct=20.0)
+            for o in (obs, obs_nan, obs[:3], obs):
+                a, b = cm.match(o), dm.match(o)
+                eq(a.traj, b.traj, f"DeviceMatcher {mode} trajectories")
+                eq(a.shift, b.shift, f"DeviceMatcher {mode} shifts")
         for bad, exc in (((obs, db), {"k": 7}), ((np.full((4, 3), np.nan), db), {"k": 1})):
             errs = []
             for mod in (K, G):
@@ -358,9 +401,12 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
 
     # ---------------------------------------------------------------------------------
     def detector():
+        from throwcli.camera import Camera, StereoCalibration
         from throwcli.config import DetectParams
-        from throwcli.detect.cuda import CudaImpl
+        from throwcli.detect.base import FrameSetup
         from throwcli.detect.cpu import CpuImpl
+        from throwcli.detect.cuda import CudaImpl
+        from throwcli.stages.stereo import StereoRig
 
         h, w = 16, 18
         bgl = rng.integers(0, 50, (30, 36)).astype(np.uint8)
@@ -368,23 +414,27 @@ def _run_checks() -> dict:  # noqa: C901 - one place for all comparisons
         L = disc_image(h, w, 8.2, 7.7, 4.6, base=0, noise=6, bg=bgl, off=(5, 7))
         R = disc_image(h, w, 9.1, 7.2, 4.3, base=0, noise=6, bg=bgr, off=(9, 3))
         ann = np.array([[8.0, 8.0, 2.0, 7.0], [9.0, 7.0, 2.0, 7.0]])
+        # circles and candidates never triangulate; a small pinhole pair fills the set-up
+        K = np.array([[20.0, 0.0, 17.5], [0.0, 20.0, 14.5], [0.0, 0.0, 1.0]])
+        calib = StereoCalibration((36, 30), Camera(K, np.zeros(5)), Camera(K, np.zeros(5)), np.eye(3), np.array([-0.1, 0.0, 0.0]))
         for kind, th, win, mode, gates in (("ransac", (20.0, 50.0), ((3, 7), (3, 7)), "gate", None),
                                            ("hough", (20.0, 50.0), ((4, 5), (4, 5)), "subtract", None),
                                            ("ransac", None, ((3, 7), (3, 7)), "subtract-gate", ann)):
             p = DetectParams(detector=kind, trials=48)
             if hasattr(p, "background_mode"):
                 p.background_mode = mode
-            det = _t.SimpleNamespace(params=p, backgrounds=(bgl, bgr), current_frame=3)
-            cpu = CpuImpl(det, (h, w))
-            gpu = CudaImpl(det, (h, w))
-            a = cpu.circles(L, R, (5, 7), (9, 3), th, win, gates, None)
-            b = gpu.circles(L, R, (5, 7), (9, 3), th, win, gates, {})
+            setup = FrameSetup(params=p, rig=StereoRig(calib), method="dlt", ball_radius=0.0335, sphere_bias=True,
+                               backgrounds=(bgl, bgr), calibration=calib, shape=(h, w))
+            cpu = CpuImpl(setup)
+            gpu = CudaImpl(setup)
+            a = cpu.circles(3, L, R, (5, 7), (9, 3), th, win, gates, None)
+            b = gpu.circles(3, L, R, (5, 7), (9, 3), th, win, gates, {})
             assert a == b, f"{kind}: CPU {a} != CUDA {b}"
             assert a[0][0].ok and a[0][1].ok, f"{kind}: detection failed on the test pair: {a}"
             for k in range(2):
                 eq(cpu.last_edges()[k], gpu.last_edges()[k], f"{kind} last_edges[{k}]")
             if kind == "ransac" and hasattr(cpu, "candidates"):
-                ca, cb = cpu.candidates(4), gpu.candidates(4)
+                ca, cb = cpu.candidates(3, 4), gpu.candidates(3, 4)
                 assert (ca is None) == (cb is None), f"candidates: CPU {ca} vs CUDA {cb}"
                 for k in range(len(ca or ())):
                     eq(ca[k], cb[k], f"{kind} candidates[{k}]")

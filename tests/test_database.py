@@ -87,3 +87,19 @@ def test_bad_database_exit_3_through_predict(tmp_path, text, problem, where):
     assert res.exit_code == 3, res.output
     err = res.stderr if hasattr(res, "stderr") and res.stderr else res.output
     assert problem in err and where in err and "db.csv" in err
+
+
+def test_blank_lines_keep_file_line_numbers(tmp_path):
+    # the shared strict reader counts the lines pandas skips, so "line N" is the file's line
+    path = _write(tmp_path, GOOD + "1,0,0,0,0\n\n1,1,0,abc,0\n")
+    with pytest.raises(InputError) as exc:
+        load_database(path)
+    assert "trajectory 1, line 4" in str(exc.value)
+
+
+def test_resample_is_a_parameter_error(tmp_path):
+    from throwcli.errors import ParameterError
+
+    with pytest.raises(ParameterError) as exc:
+        load_database(_write(tmp_path, _db_rows().to_csv(index=False)), resample="spline")
+    assert exc.value.param == "resample" and "linear, cubic" in exc.value.problem

@@ -13,9 +13,12 @@ from typer.testing import CliRunner
 
 from throwcli.cli.app import app
 from throwcli.config import DetectParams
+from throwcli.detect.backend import FRAME_BACKENDS
+from throwcli.detect.flight import TRACK_COLUMNS, detect_flight, resolve_params, detection_errors
+from throwcli.detect.frame import FrameDetector
+from throwcli.errors import ParameterError
 from throwcli.io.flight import load_flight
 from throwcli.io.images import save_grey_bmp
-from throwcli.detect.frame import TRACK_COLUMNS, detect_flight, truth_errors
 
 runner = CliRunner()
 
@@ -24,7 +27,7 @@ def test_detect_tiny_flight_accuracy(tiny_flight):
     res = detect_flight(tiny_flight)
     assert list(res.tracks.columns) == TRACK_COLUMNS
     assert (res.tracks.status == "ok").all()
-    err = truth_errors(res.tracks, load_flight(tiny_flight).truth)
+    err = detection_errors(res.tracks, load_flight(tiny_flight).truth)
     assert err.size == 4 and np.median(err) < 1e-3  # metres
     assert res.summary.median_residual_px < 0.2
 
@@ -42,7 +45,7 @@ def test_detect_tiny_flight_accuracy(tiny_flight):
 def test_detect_variants_agree(tiny_flight, opts):
     res = detect_flight(tiny_flight, DetectParams(threshold_mode=opts.pop("threshold_mode", "default"), **opts))
     assert (res.tracks.status == "ok").all(), res.tracks
-    err = truth_errors(res.tracks, load_flight(tiny_flight).truth)
+    err = detection_errors(res.tracks, load_flight(tiny_flight).truth)
     assert np.median(err) < 2e-3
 
 
@@ -50,7 +53,7 @@ def test_opencv_backend_runs(tiny_flight):
     res = detect_flight(tiny_flight, DetectParams(threshold_mode="default", backend="opencv"))
     assert res.backend == "opencv"
     assert (res.tracks.status == "ok").sum() >= 3
-    err = truth_errors(res.tracks, load_flight(tiny_flight).truth)
+    err = detection_errors(res.tracks, load_flight(tiny_flight).truth)
     assert np.median(err) < 0.02  # integer-ish HoughCircles centres: centimetre class
 
 
@@ -87,3 +90,78 @@ def test_same_bytes_at_any_thread_count(tiny_flight, tmp_path):
         assert p.returncode == 0, p.stderr
         outs.append((out / "tracks.csv").read_bytes())
     assert outs[0] == outs[1]
+
+
+def _frames(fl):
+    return [(fr, *fl.load_pair(fr)) for fr in fl.frames]
+
+
+def test_reset_repeats_the_flight_exactly(tiny_flight):
+    """A repeat after reset() starts a fresh track: the same results as a new detector."""
+    fl = load_flight(tiny_flight)
+    params = resolve_params(fl, DetectParams(threshold_mode="default", backend="cpu"))
+    det = FrameDetector(fl, params, "cpu")
+    first = [det.detect(fr, left, right) for fr, left, right in _frames(fl)]
+    assert len(det.history) == len(first)
+    det._off_track = 1  # what a repeat must not inherit
+    det.reset()
+    assert det.history == [] and det._off_track == 0
+    again = [det.detect(fr, left, right) for fr, left, right in _frames(fl)]
+    fresh = FrameDetector(fl, params, "cpu")
+    new = [fresh.detect(fr, left, right) for fr, left, right in _frames(fl)]
+    for a, b, c in zip(first, again, new):
+        assert a.status == b.status == c.status == "ok"
+        assert np.array_equal(b.X_world, c.X_world) and b.residual == c.residual
+        assert np.array_equal(a.X_world, b.X_world)
+    el, er = det.last_edges()
+    assert el.shape == er.shape == fl.load_pair(fl.frames[-1])[0].shape and el.any() and er.any()
+
+
+def test_parameter_errors_name_the_parameter(tiny_flight):
+    fl = load_flight(tiny_flight)
+    cases = [
+        (DetectParams(threshold_mode="profile"), "light_profile"),
+        (DetectParams(threshold_mode="fixed", low=60.0, high=40.0), "low"),
+        (DetectParams(threshold_mode="auto", high=0.0), "high"),
+        (DetectParams(threshold_mode="sometimes"), "threshold_mode"),
+        (DetectParams(stereo_check="maybe"), "stereo_check"),
+        (DetectParams(detector="sift"), "detector"),
+    ]
+    for params, name in cases:
+        with pytest.raises(ParameterError) as err:
+            resolve_params(fl, params)
+        assert err.value.param == name, (params, err.value)
+    # the detector checks what it is given, resolved or not
+    for params, name in cases[2:]:
+        with pytest.raises(ParameterError) as err:
+            FrameDetector(fl, params, "cpu")
+        assert err.value.param == name, (params, err.value)
+    good = resolve_params(fl, DetectParams(threshold_mode="default"))
+    with pytest.raises(ParameterError) as err:
+        FrameDetector(fl, good, "auto")  # a detector runs on a resolved backend
+    assert err.value.param == "backend" and set(FRAME_BACKENDS) == {"cpu", "opencv", "cuda"}
+
+
+def test_bad_thresholds_exit_2_naming_the_flag(tiny_flight):
+    r = runner.invoke(app, ["detect", str(tiny_flight), "--low", "60", "--high", "20"])
+    assert r.exit_code == 2
+    assert "--low" in r.stderr and "--thresholds" not in r.stderr
+
+
+def test_detection_errors_match_a_join_on_frame():
+    """Errors of ok frames only, matched by frame number (reference: a pandas inner join)."""
+    from throwcli.io.tracks import Truth
+
+    rng = np.random.default_rng(3)
+    tracks = pd.DataFrame({
+        "frame": [5, 2, 7, 3, 9], "status": ["ok", "ok", "left_no_circle", "ok", "ok"],
+        "x": rng.normal(size=5), "y": rng.normal(size=5), "z": rng.normal(size=5),
+    })
+    tf = np.array([2, 3, 5, 7])  # no truth for frame 9
+    pos = rng.normal(size=(4, 3))
+    truth = Truth(tf, tf / 100.0, pos)
+    ref_t = pd.DataFrame({"frame": tf, "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2]})
+    m = tracks[tracks.status == "ok"].merge(ref_t, on="frame", suffixes=("", "_t"))
+    ref = np.sqrt(((m[["x", "y", "z"]].to_numpy() - m[["x_t", "y_t", "z_t"]].to_numpy()) ** 2).sum(axis=1))
+    got = detection_errors(tracks, truth)
+    assert got.shape == (3,) and np.allclose(got, ref, rtol=0, atol=1e-15)

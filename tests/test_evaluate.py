@@ -5,8 +5,9 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from throwcli.predict.baselines import drag_fit, drag_predict, poly2_predict
 from throwcli.cli.app import app
+from throwcli.plots.predict import plot_evaluation
+from throwcli.predict.baselines import drag_fit, drag_predict, poly2_predict
 from throwcli.predict.evaluate import default_methods, run_evaluation
 
 FPS = 110.0
@@ -57,7 +58,8 @@ def test_run_evaluation(tmp_path, throws):
     pd.DataFrame({"frame": np.arange(len(tr)), "t": np.arange(len(tr)) / FPS, "x": tr[:, 0], "y": tr[:, 1], "z": tr[:, 2]}).to_csv(flight / "truth.csv", index=False)
     all_m = default_methods()
     sel = {k: all_m[k] for k in ("knn-deltas-k3-w-or20", "knn-positions-k1-u-or0", "poly2", "kalman", "drag")}
-    res = run_evaluation(db, [flight], [10, 20], tmp_path / "ev", max_queries=5, centre=(0.0, 0.0, 0.8), radius=0.35, methods=sel, plots=True)
+    res = run_evaluation(db, [flight], [10, 20], tmp_path / "ev", max_queries=5, centre=(0.0, 0.0, 0.8), radius=0.35, methods=sel)
+    plot_evaluation(res.table, tmp_path / "ev" / "evaluation.png")
     table = pd.read_csv(tmp_path / "ev" / "evaluation.csv")
     assert list(table.columns[:6]) == ["method", "n", "metric", "median", "p95", "coverage"]
     assert set(table["source"]) == {"loo", "truth"} and res.n_loo == 5

@@ -15,18 +15,26 @@ from naive_circles import (
     midpoint_circle,
     render_disk,
 )
+from throwcli import config
+from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import (
+    DRAW_METHODS,
     DRAW_PYTHAGORAS,
     DRAW_TRIG,
     circle_pixels,
     count_circle_hits,
     max_circle_pixels,
 )
-from throwcli.stages.hough import HoughWorkspace, hough_circle, hough_votes
+from throwcli.stages.hough import STRATEGIES, HoughWorkspace, hough_circle, hough_votes
 from throwcli.types import CIRCLE_BAD_WINDOW, CIRCLE_NO_EDGES, CIRCLE_NONE, CIRCLE_TOO_FEW
 
-STRATEGIES = ("straightforward", "edge-queue", "inverse")
-DRAWS = ("pythagoras", "trig")
+DRAWS = config.CIRCLE_DRAWS
+
+
+def test_vocabularies_come_from_config():
+    assert STRATEGIES == config.HOUGH_STRATEGIES == ("straightforward", "edge-queue", "inverse")
+    # the kernels' method codes pair with config's names
+    assert DRAW_METHODS == {"pythagoras": DRAW_PYTHAGORAS, "trig": DRAW_TRIG}
 
 
 def _set(pix):
@@ -212,7 +220,12 @@ def test_degenerate_inputs_give_statuses():
         assert hough_circle(e, lo, hi, points=pts).status == CIRCLE_BAD_WINDOW, (lo, hi)
     # rmax beyond the image is clipped, not an error
     assert hough_circle(e, 18, 500, points=pts).ok
-    with pytest.raises(ValueError):
+    with pytest.raises(ParameterError) as err:
         hough_votes(e, 20, 10)
-    with pytest.raises(ValueError):
+    assert err.value.param == "rmin"
+    with pytest.raises(ParameterError) as err:
         hough_circle(e, 10, 20, strategy="fast")
+    assert err.value.param == "strategy"
+    with pytest.raises(ParameterError) as err:
+        hough_circle(e, 10, 20, draw="bresenham")
+    assert err.value.param == "draw"

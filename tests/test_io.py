@@ -252,6 +252,20 @@ def test_bundled_flights_validate(name):
     fl = load_flight(REPO / "flights" / name)
     assert fl.has_background and fl.truth is not None and fl.calibration.T_world_left is not None
     assert all(e.status is None for e in fl.entries.values()), [e.message for e in fl.entries.values() if e.status]
-    assert fl.frames == list(fl.truth.frame)
+    assert fl.frames == list(fl.truth.frames)
     left, right = fl.load_pair(fl.frames[-1])
     assert left.shape == right.shape == (300, 300)
+
+
+def test_truth_lookup_by_frame(tmp_path):
+    """Truth.lookup answers in the asked order, NaN for frames truth.csv lacks."""
+    from throwcli.io.tracks import load_truth
+
+    p = tmp_path / "truth.csv"
+    p.write_text("frame,t,x,y,z\n4,0.04,4,40,400\n1,0.01,1,10,100\n2,0.02,2,20,200\n")
+    tr = load_truth(p)
+    assert list(tr.frames) == [1, 2, 4]
+    got = tr.lookup([4, 3, 1, 9, 0])
+    assert np.array_equal(got[0], [4, 40, 400]) and np.array_equal(got[2], [1, 10, 100])
+    assert np.isnan(got[[1, 3, 4]]).all()
+    assert tr.lookup([]).shape == (0, 3)

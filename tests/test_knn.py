@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from naive_knn import naive_knn
-from throwcli.errors import UsageError
+from throwcli.errors import ParameterError
 from throwcli.io.database import database_from_arrays
 from throwcli.stages.knn import knn_match
 
@@ -104,10 +104,41 @@ def test_negative_shift_out_of_range_start():
     assert m0.distance[0] > 1e-3  # no overhang allowed: the exact alignment is out
 
 
-def test_k_too_large_is_usage_error():
+def test_k_too_large_is_parameter_error():
     db = database_from_arrays([np.zeros((5, 3)) + i for i in range(3)])
-    with pytest.raises(UsageError):
+    with pytest.raises(ParameterError) as exc:
         knn_match(np.zeros((3, 3)), db, k=4)
+    assert exc.value.param == "k" and "larger than the number of reference trajectories (3)" in exc.value.problem
+
+
+@pytest.mark.parametrize("kw,param", [({"k": 0}, "k"), ({"mode": "nope"}, "mode"), ({"out_of_range_pct": -1.0}, "out_of_range_pct"),
+                                      ({"exclude": [9]}, "exclude"), ({"k": 3, "exclude": [0]}, "k")])
+def test_bad_options_name_the_parameter(kw, param):
+    db = database_from_arrays([np.zeros((5, 3)) + i for i in range(3)])
+    with pytest.raises(ParameterError) as exc:
+        knn_match(np.zeros((3, 3)), db, **kw)
+    assert exc.value.param == param and "--" not in str(exc.value)
+
+
+def test_compared_sequence_is_the_matchers():
+    """The compared sequence the CUDA twin uploads is the one the CPU search loads."""
+    from throwcli.stages.knn import KnnMatcher, compared_sequence
+
+    rng = np.random.default_rng(4)
+    db = database_from_arrays(_random_db(rng, 5))
+    obs = np.cumsum(rng.normal(size=(9, 3)), axis=0)
+    obs[3] = np.nan
+    for mode in ("positions", "deltas"):
+        q, valid, cnt = compared_sequence(obs, mode == "deltas")
+        ref = obs if mode == "positions" else obs[1:] - obs[:-1]
+        ok = np.all(np.isfinite(ref), axis=1)
+        assert np.array_equal(valid, ok.astype(np.uint8)) and np.array_equal(cnt, np.concatenate([[0], np.cumsum(ok)]))
+        assert np.array_equal(q, np.where(ok[:, None], ref, 0.0))
+        mt = KnnMatcher(db, k=2, mode=mode)
+        assert mt.load(obs, len(obs)) == cnt[-1]
+        mq, mv = mt.compared()
+        assert np.array_equal(mq, q) and np.array_equal(mv, valid)
+    assert len(compared_sequence(obs[:0], True)[0]) == 0
 
 
 @pytest.mark.parametrize("mode", ["positions", "deltas"])

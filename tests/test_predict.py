@@ -8,7 +8,13 @@ from typer.testing import CliRunner
 from throwcli.cli.app import app
 from throwcli.io.database import database_from_arrays
 from throwcli.io.tracks import Observation, load_observation
-from throwcli.predict.predictor import PredictParams, catch_zone_entry, knn_predict, predict_progressive, weights_for
+from throwcli.errors import ParameterError
+from throwcli.predict.catchzone import catch_zone_entry
+from throwcli.predict.kernels import extension, refine_alignment
+from throwcli.predict.predictor import Predictor, knn_predict
+from throwcli.predict.progressive import predict_progressive
+from throwcli.config import PredictParams
+from throwcli.predict.weights import weights_for
 from throwcli.stages.knn import knn_match
 
 FPS = 110.0
@@ -140,6 +146,24 @@ def test_predict_cli_bad_options_exit_2(tmp_path, throws):
         assert res.exit_code == 2, (extra, res.output)
 
 
+def test_load_truth_is_strict_and_sorted(tmp_path):
+    from throwcli.errors import InputError
+    from throwcli.io.tracks import load_truth
+
+    p = tmp_path / "truth.csv"
+    p.write_text("frame,t,x,y,z,left_u\n2,0.02,1,2,3,5\n0,0.0,0,0,0,6\n1,0.01,1,1,1,7\n")
+    tr = load_truth(p)
+    assert tr.frames.tolist() == [0, 1, 2] and tr.positions[2].tolist() == [1.0, 2.0, 3.0]
+    assert tr.table["left_u"].tolist() == [6.0, 7.0, 5.0] and tr.t[1] == pytest.approx(0.01)
+    for text, problem in (("frame,x,y,z\n0,0,0,0\n0,1,1,1\n", "line 3: duplicate frame 0"),
+                          ("frame,x,y,z\n0.5,0,0,0\n", "line 2: '0.5' in column 'frame' is not an integer"),
+                          ("frame,x,y,z\n0,0,0,nan\n", "line 2: non-finite value 'nan' in column 'z'")):
+        p.write_text(text)
+        with pytest.raises(InputError) as exc:
+            load_truth(p)
+        assert problem in str(exc.value), str(exc.value)
+
+
 def test_tracks_csv_input(tmp_path):
     t = np.arange(8) / FPS
     df = pd.DataFrame({"frame": np.arange(8), "t": t, "status": ["ok"] * 3 + ["no_left"] + ["ok"] * 4, "x": t, "y": 0 * t, "z": 1 + 0 * t})
@@ -172,12 +196,10 @@ def _rk4_drag_reference(last3, n_ext, fps, g, kd):
 
 
 def test_extension_matches_numpy_rk4(throws):
-    from throwcli.predict.predictor import _extension
-
     db = database_from_arrays(throws[:3])
     for t in range(3):
         L = int(db.lengths[t])
-        got = _extension(db.positions, t, L, 50, FPS, 9.81, 0.02)
+        got = extension(db.positions, t, L, 50, FPS, 9.81, 0.02)
         np.testing.assert_allclose(got, _rk4_drag_reference(db.positions[t, L - 3:L], 50, FPS, 9.81, 0.02), rtol=0, atol=1e-12)
 
 
@@ -186,7 +208,6 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
     """Predictor (workspace, lazy continuation, floor cut while predicting, warm start) gives
     bit-identical results to the full-horizon kernel followed by the floor cut."""
     from naive_predict import predict_full_horizon
-    from throwcli.predict.predictor import Predictor, _extension, _refine_kernel, weights_for
 
     db = database_from_arrays(throws[1:])
     rng = np.random.default_rng(2)
@@ -196,7 +217,7 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
     pr = Predictor(db, FPS, params, max_observed=4)  # buffers grow
     N = len(track)
     for n in range(5, N + 1, 4):
-        idx, pos, m, fb = pr.predict(track, n, end_index=N - 1)
+        idx, pos, m, fb = pr.query(track, n, end_index=N - 1)
         assert not fb
         # the reference path: knn_match, refinement, every row to the cap, then the cut
         o = track[:n]
@@ -207,7 +228,7 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
         qv = np.all(np.isfinite(q), axis=1)
         delta, dist = np.zeros(3), m.distance
         if subframe:
-            delta, dref = _refine_kernel(np.where(qv[:, None], q, 0.0), qv.astype(np.uint8), db.positions, db.lengths, m.traj, m.shift, deltas, 40)
+            delta, dref = refine_alignment(np.where(qv[:, None], q, 0.0), qv.astype(np.uint8), db.positions, db.lengths, m.traj, m.shift, deltas, 40)
             dist = np.where(np.isfinite(dref), dref, m.distance)
         a = int(np.flatnonzero(np.all(np.isfinite(o), axis=1))[-1])
         mandatory = max(int(np.max(db.lengths[m.traj] - 1 - m.shift)), N - 1)
@@ -217,16 +238,13 @@ def test_predictor_equals_reference_path(throws, mode, weighted, subframe):
         below = np.flatnonzero((ridx > mandatory) & (full[:, 2] < params.z_floor))
         keep = max(len(ridx) if len(below) == 0 else int(below[0]), int(np.searchsorted(ridx, mandatory, side="right")))
         assert np.array_equal(idx, ridx[:keep]) and np.array_equal(pos, full[:keep])
-        # knn_predict (its cached workspace) agrees too
+        # a one-off prediction (a fresh Predictor, no warm start) agrees too
         k_idx, k_pos, _, _ = knn_predict(o, db, FPS, params, end_index=N - 1)
         assert np.array_equal(k_idx, idx) and np.array_equal(k_pos, pos)
-    assert _extension is not None
 
 
 def test_predictor_threads_deterministic(throws):
     import numba
-
-    from throwcli.predict.predictor import Predictor
 
     db = database_from_arrays(throws[1:])
     before = numba.get_num_threads()
@@ -236,7 +254,36 @@ def test_predictor_threads_deterministic(throws):
             numba.set_num_threads(nt)
             pr = Predictor(db, FPS, PredictParams(k=3, mode="deltas"))
             pr.matcher.parallel = True
-            outs.append(pr.predict(throws[0][:30], end_index=60))
+            outs.append(pr.query(throws[0][:30], end_index=60))
     finally:
         numba.set_num_threads(before)
     assert np.array_equal(outs[0][1], outs[1][1]) and np.array_equal(outs[0][2].traj, outs[1][2].traj)
+
+
+def test_predictor_prepare_then_query_is_a_fresh_start(throws):
+    """prepare() warms up and forgets; queries after it equal those of a fresh, unprepared
+    Predictor, and a Predictor keeps answering for a second flight after reset()."""
+    db = database_from_arrays(throws[2:])
+    params = PredictParams(k=3, mode="deltas")
+    warm = Predictor(db, FPS, params).prepare()
+    cold = Predictor(db, FPS, params)
+    for track in (throws[0], throws[1]):
+        for n in (6, 12, 25):
+            a, b = warm.query(track, n, end_index=len(track) - 1), cold.query(track, n, end_index=len(track) - 1)
+            assert np.array_equal(a.index, b.index) and np.array_equal(a.positions, b.positions)
+            assert np.array_equal(a.matches.traj, b.matches.traj) and a.fallback == b.fallback is False
+        warm.reset()
+
+
+def test_params_errors_name_the_parameter(throws):
+    db = database_from_arrays(throws[:3])
+    cases = [({"k": 0}, "k"), ({"mode": "nope"}, "mode"), ({"out_of_range_pct": 120.0}, "out_of_range_pct"),
+             ({"min_observed": 1}, "min_observed"), ({"t_move": -1.0}, "t_move"), ({"catch_radius": 0.0}, "catch_radius"),
+             ({"catch_centre": (1.0, 2.0)}, "catch_centre"), ({"k": 4}, "k")]
+    for kw, param in cases:
+        with pytest.raises(ParameterError) as exc:
+            Predictor(db, FPS, PredictParams(**kw))
+        assert exc.value.param == param and "--" not in str(exc.value)
+    with pytest.raises(ParameterError) as exc:
+        Predictor(db, FPS, PredictParams(k=1), exclude=[7])
+    assert exc.value.param == "exclude"

@@ -14,8 +14,10 @@ from naive_circles import (
     lsq_circle_ref,
     random_index_ref,
     ransac_scores_ref,
+    reference_u64,
     render_disk,
 )
+from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import circle_pixels
 from throwcli.stages.fit import fit_circle, kasa_fit, refine_circle
 from throwcli.stages.ransac import (
@@ -29,7 +31,6 @@ from throwcli.stages.rng import (
     random_index,
     random_u64,
     random_uniform,
-    reference_u64,
     seed_to_u64,
     stream_key,
 )
@@ -234,9 +235,7 @@ def test_degenerate_inputs_give_statuses():
     out = ransac_pair(p, np.array([len(pts), 0]), np.stack([e, e]), np.array([15.0, 15.0]), np.array([25.0, 25.0]))
     left, right = fits_from_out(out)
     assert left.ok and right.status == CIRCLE_NO_EDGES and np.isnan(right.x)
-    with pytest.raises(ValueError):
-        ransac_circle(pts, e, 10, 20, inlier_tol=-1)
-    with pytest.raises(ValueError):
-        ransac_circle(pts, e, 10, 20, trials=0)
-    with pytest.raises(ValueError):
-        ransac_circle(pts, e, 10, 20, draw="bresenham")
+    for kwargs in ({"inlier_tol": -1}, {"trials": 0}, {"draw": "bresenham"}):
+        with pytest.raises(ParameterError) as err:  # a ValueError naming the parameter
+            ransac_circle(pts, e, 10, 20, **kwargs)
+        assert err.value.param == next(iter(kwargs)) and isinstance(err.value, ValueError)

@@ -25,12 +25,12 @@ def bench_dir(tmp_path_factory):
     res = run_bench(flight, out)
     assert res.exit_code == 0, res.output
     # a small sweep table too, written the way the command writes it
-    from throwcli.bench import harness as B
+    from throwcli.bench import sweeps as S
     from throwcli.io.atomic import write_csv
 
-    sw = B.sweep_db_size(B.SweepOptions(repeat=1, stride=45, db_sizes=(1, 10)))
+    sw = S.sweep_db_size(S.SweepOptions(repeat=1, stride=45, db_sizes=(1, 10)))
     write_csv(sw, out / "sweeps.csv")
-    write_csv(B.sweep_summary(sw), out / "sweep_summary.csv")
+    write_csv(S.sweep_summary(sw), out / "sweep_summary.csv")
     return out
 
 

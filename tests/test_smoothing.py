@@ -7,7 +7,7 @@ filterpy = pytest.importorskip("filterpy")
 from filterpy.kalman import KalmanFilter, rts_smoother  # noqa: E402
 
 from throwcli.predict.baselines import kalman_predict  # noqa: E402
-from throwcli.stages.smoothing import _transition, rts_smooth, tracking_error  # noqa: E402
+from throwcli.stages.smoothing import rts_smooth, tracking_error, transition  # noqa: E402
 
 
 def _filterpy_axis(t, z, q, r, prior):
@@ -19,7 +19,7 @@ def _filterpy_axis(t, z, q, r, prior):
     xs, ps, fs, qs = [], [], [], []
     for i in range(len(t)):
         if i > 0:
-            F, Q = _transition(t[i] - t[i - 1], q)
+            F, Q = transition(t[i] - t[i - 1], q)
             kf.predict(F=F, Q=Q)
             fs.append(F)
             qs.append(Q)

@@ -11,8 +11,9 @@ from typer.testing import CliRunner
 from throwcli.camera import Camera, StereoCalibration
 from throwcli.cli.app import app
 from throwcli.io.calibration import save_bouguet_mat, save_calibration
+from throwcli.errors import ParameterError
 from throwcli.stages import opencv_ref
-from throwcli.stages.stereo import sphere_outline_centre, triangulate
+from throwcli.stages.stereo import StereoPoint, StereoRig, sphere_outline_centre, triangulate
 
 CRIT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-15)
 
@@ -55,6 +56,36 @@ def test_exact_points_recovered_in_world(rig):
     np.testing.assert_allclose(tri.X_left, Xl, atol=1e-9)
     np.testing.assert_allclose(tri.X_world, Xw, atol=1e-9)
     assert tri.residual.max() < 1e-6
+
+
+@pytest.mark.parametrize("method", ["dlt", "midpoint"])
+@pytest.mark.parametrize("ball_radius", [0.0, 0.0335])
+def test_single_point_equals_batch(rig, method, ball_radius):
+    """StereoRig.triangulate_one is the batch kernel for one pair; its result owns its arrays."""
+    _, _, uvl, uvr = _random_points(rig, 5, 6, noise=0.3)
+    batch = triangulate(rig, uvl, uvr, method=method, ball_radius=ball_radius or None)
+    one = StereoRig(rig)
+    scratch = np.empty(7)
+    points = [one.triangulate_one(*uvl[i], *uvr[i], method, ball_radius, scratch=scratch) for i in range(5)]
+    for i, p in enumerate(points):  # every result survives the later calls on the same scratch
+        assert isinstance(p, StereoPoint) and isinstance(p.residual, float)
+        np.testing.assert_array_equal(p.X_left, batch.X_left[i])
+        np.testing.assert_array_equal(p.X_world, batch.X_world[i])
+        assert p.residual == batch.residual[i]
+    no_world = StereoCalibration(rig.image_size, rig.left, rig.right, rig.R, rig.T)
+    assert StereoRig(no_world).triangulate_one(*uvl[0], *uvr[0]).X_world is None
+
+
+def test_bad_method_names_the_parameter(rig):
+    _, _, uvl, uvr = _random_points(rig, 3, 7)
+    for call in (lambda: triangulate(rig, uvl, uvr, method="svd"),
+                 lambda: StereoRig(rig).triangulate_one(*uvl[0], *uvr[0], method="svd")):
+        with pytest.raises(ParameterError) as err:
+            call()
+        assert err.value.param == "method"
+    with pytest.raises(ParameterError) as err:
+        triangulate(rig, uvl, uvr[:2])
+    assert err.value.param == "uv_left"
 
 
 def test_midpoint_close_to_dlt(rig):

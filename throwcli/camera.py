@@ -164,8 +164,28 @@ def _distort(x, y, d, tilt):
 
 
 @njit(cache=True)
-def _project_one(X0, X1, X2, K, d, tilt):
-    """Pinhole plus distortion for one point in the camera frame; returns (u, v)."""
+def project_point(X0, X1, X2, K, d, tilt):
+    """Pinhole plus distortion for one point in the camera frame (thesis 3.8.1's lens model).
+
+    A Numba kernel, callable from Python and from other kernels (the triangulation, the
+    detector's predicted views).
+
+    Parameters
+    ----------
+    X0, X1, X2 : float
+        The point in the camera's frame (``X2 > 0``).
+    K : (3, 3) float64
+        Camera matrix.
+    d : (14,) float64
+        Distortion coefficients, padded to 14 (:attr:`Camera.dist14`).
+    tilt : (3, 3) float64
+        Sensor-tilt matrix (:attr:`Camera.tilt`).
+
+    Returns
+    -------
+    (u, v) : tuple of float
+        Distorted pixel coordinates.
+    """
     z = X2
     x = X0 / z
     y = X1 / z
@@ -178,18 +198,34 @@ def _project_one(X0, X1, X2, K, d, tilt):
 @njit(cache=True)
 def _project_points(X, K, d, tilt, out):
     for i in range(X.shape[0]):
-        u, v = _project_one(X[i, 0], X[i, 1], X[i, 2], K, d, tilt)
+        u, v = project_point(X[i, 0], X[i, 1], X[i, 2], K, d, tilt)
         out[i, 0] = u
         out[i, 1] = v
 
 
 @njit(cache=True)
-def _undistort_one(u, v, K, d, tilt, tilt_inv):
+def undistort_point(u, v, K, d, tilt, tilt_inv):
     """Bouguet's ``normalize``: invert the distortion of one pixel (thesis 3.8.1).
 
     OpenCV's fixed-point iteration gives the start, then Newton steps on the forward model
     (finite-difference Jacobian) converge to machine precision even for strong distortion,
-    where OpenCV's default 5 iterations stop short.
+    where OpenCV's default 5 iterations stop short. A Numba kernel, callable from Python and
+    from other kernels (the triangulation, the simulator's ray map).
+
+    Parameters
+    ----------
+    u, v : float
+        Distorted pixel coordinates.
+    K : (3, 3) float64
+    d : (14,) float64
+        Distortion coefficients, padded to 14 (:attr:`Camera.dist14`).
+    tilt, tilt_inv : (3, 3) float64
+        Sensor-tilt matrix and its inverse (:attr:`Camera.tilt`, :attr:`Camera.tilt_inv`).
+
+    Returns
+    -------
+    (x, y) : tuple of float
+        Normalised, distortion-free coordinates (the ray ``(x, y, 1)``).
     """
     yn = (v - K[1, 2]) / K[1, 1]
     xn = (u - K[0, 2] - K[0, 1] * yn) / K[0, 0]
@@ -240,7 +276,7 @@ def _undistort_one(u, v, K, d, tilt, tilt_inv):
 @njit(cache=True)
 def _undistort_points(uv, K, d, tilt, tilt_inv, out):
     for i in range(uv.shape[0]):
-        x, y = _undistort_one(uv[i, 0], uv[i, 1], K, d, tilt, tilt_inv)
+        x, y = undistort_point(uv[i, 0], uv[i, 1], K, d, tilt, tilt_inv)
         out[i, 0] = x
         out[i, 1] = y
 

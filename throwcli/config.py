@@ -3,7 +3,8 @@
 Sections: Numba and CUDA; the world (ball, air, gravity, frame rate, catch zone);
 vocabularies; detection (background, Canny, radius window, track gate, stereo check,
 Hough, RANSAC, circle refinement) with :class:`DetectParams`; prediction, smoothing and
-evaluation (``PredictParams`` lives beside its predictor in :mod:`throwcli.predict`).
+evaluation with :class:`PredictParams`. The two params dataclasses stand side by side at the
+end of their sections.
 
 Values can be overridden by environment variables named ``THROWCLI_<NAME>`` where noted, so
 that a benchmark or CI run can change them without editing code. Per-flight detection
@@ -15,6 +16,10 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+
+import numpy as np
+
+from throwcli.errors import ParameterError
 
 
 def _env_bool(name: str, default: bool) -> bool:
@@ -249,3 +254,49 @@ RTS_PRIOR_STD: tuple[float, float, float] = (1.0, 10.0, 30.0)
 #: Evaluation defaults.
 EVAL_OBSERVED: tuple[int, ...] = (10, 15, 20, 30)
 EVAL_MAX_QUERIES: int = 30
+
+
+@dataclass
+class PredictParams:
+    """Options of the prediction (thesis 2.2.7, 3.9; defaults from the constants above)."""
+
+    k: int = KNN_K
+    mode: str = KNN_MODE
+    out_of_range_pct: float = KNN_OUT_OF_RANGE_PCT
+    weighted: bool = False
+    min_observed: int = MIN_OBSERVED
+    t_move: float = T_MOVE_S
+    catch_centre: tuple[float, float, float] = CATCH_ZONE_CENTRE
+    catch_radius: float = CATCH_ZONE_RADIUS
+    z_floor: float = PREDICT_Z_FLOOR_M
+    max_horizon_s: float = PREDICT_MAX_HORIZON_S
+    include_compute_time: bool = True
+    #: refine each match's alignment to a fraction of a frame before predicting
+    subframe: bool = True
+    #: weights fitted to the observed window (convex combination), instead of 1/k or 1/(d+eps)
+    fit_weights: bool = False
+
+    def validate(self) -> "PredictParams":
+        """Check the options; returns self.
+
+        Raises
+        ------
+        ParameterError
+            Naming the first bad option (``mode``, ``k``, ``out_of_range_pct``,
+            ``min_observed``, ``t_move``, ``catch_radius`` or ``catch_centre``).
+        """
+        if self.mode not in KNN_MODES:
+            raise ParameterError("mode", f"must be one of {', '.join(KNN_MODES)}; got '{self.mode}'")
+        if self.k < 1:
+            raise ParameterError("k", f"must be at least 1; got {self.k}")
+        if not 0.0 <= self.out_of_range_pct <= 100.0:
+            raise ParameterError("out_of_range_pct", f"must be between 0 and 100; got {self.out_of_range_pct}")
+        if self.min_observed < 2:
+            raise ParameterError("min_observed", f"must be at least 2; got {self.min_observed}")
+        if self.t_move < 0:
+            raise ParameterError("t_move", f"must be >= 0; got {self.t_move}")
+        if not self.catch_radius > 0:
+            raise ParameterError("catch_radius", f"must be positive; got {self.catch_radius}")
+        if len(self.catch_centre) != 3 or not np.all(np.isfinite(self.catch_centre)):
+            raise ParameterError("catch_centre", "needs three finite numbers X,Y,Z")
+        return self

@@ -1,4 +1,4 @@
-"""Plain result types shared by the stages, the pipeline and the CLI."""
+"""Plain result types shared by the stages, the detector and the CLI."""
 
 from __future__ import annotations
 

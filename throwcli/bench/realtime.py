@@ -43,8 +43,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from throwcli import config
+from throwcli.errors import ParameterError
+
 #: Times closer than this (ms) count as equal.
 TOL_MS = 1e-9
+#: Rates a bench replays at by default: the cameras' and the 130 FPS the thesis's 7.69 ms
+#: average enables (4.3).
+REPLAY_FPS: tuple[float, ...] = (config.DEFAULT_FPS, 130.0)
 
 
 @dataclass(frozen=True)
@@ -237,16 +243,25 @@ def rates_frame(r: Rates) -> pd.DataFrame:
 
 
 def parse_fps(text: str) -> list[float]:
-    """``"110,130"`` -> [110.0, 130.0]; raises ValueError for anything not positive."""
+    """``"110,130"`` -> [110.0, 130.0].
+
+    Raises
+    ------
+    ParameterError
+        (``fps``, a ValueError) for anything but positive numbers, or none at all.
+    """
     out = []
     for part in str(text).split(","):
         part = part.strip()
         if not part:
             continue
-        v = float(part)
+        try:
+            v = float(part)
+        except ValueError:
+            raise ParameterError("fps", f"must be comma-separated frame rates; got {part!r}") from None
         if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"frame rates must be positive, got {part!r}")
+            raise ParameterError("fps", f"must be positive frame rates; got {part!r}")
         out.append(v)
     if not out:
-        raise ValueError("no frame rate given")
+        raise ParameterError("fps", "needs at least one frame rate")
     return out

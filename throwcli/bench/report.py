@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from throwcli.bench import realtime as RT
+from throwcli.errors import InputError
 from throwcli.io.atomic import atomic_path, write_text
 
 #: The thesis's numbers (GTX 560 Ti, CUDA; CPU: i7-4770S, one core).
@@ -63,8 +65,6 @@ class _Bench:
     def __init__(self, d: Path):
         self.dir = Path(d)
         if not (self.dir / "summary.csv").is_file():
-            from throwcli.errors import InputError
-
             raise InputError(self.dir / "summary.csv", "not found (is this a throwcli bench folder?)")
 
         def read(name):
@@ -187,8 +187,6 @@ def _stage_table(b: _Bench) -> str:
 def _replay_per_frame_stats(b: _Bench) -> str:
     """Replays of the per-frame median and minimum over the repeats (from timings.csv): what a
     quieter machine would see, since the repeats' worst stalls come from other jobs."""
-    from throwcli.bench import realtime as RT
-
     p = b.dir / "timings.csv"
     if not p.is_file():
         return ""
@@ -196,7 +194,7 @@ def _replay_per_frame_stats(b: _Bench) -> str:
     t = t[(t.stage == "total") & (t.backend == b.primary)]
     if t.empty:
         return ""
-    fps_list = b.meta.get("fps") or [110.0, 130.0]
+    fps_list = b.meta.get("fps") or list(RT.REPLAY_FPS)
     rows = []
     for stat in ("median", "min"):
         seqs = [g.groupby("frame").ms.agg(stat).sort_index().to_numpy() for _, g in t.groupby("flight")]

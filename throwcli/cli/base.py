@@ -45,7 +45,13 @@ def guarded(fn: F) -> F:
         except ThrowcliError as exc:
             raise fail(str(exc), exc.exit_code) from None
         except ParameterError as exc:
-            raise fail(f"{flag_for(exc.param)} {exc.problem}", UsageError.exit_code) from None
+            # a parameter the user set is a usage error; any other (an array a stage was
+            # handed) is the program's own fault
+            if exc.param in FLAGS:
+                raise fail(f"{FLAGS[exc.param]} {exc.problem}", UsageError.exit_code) from None
+            if os.environ.get("THROWCLI_DEBUG"):
+                raise
+            raise fail(f"internal error: {type(exc).__name__}: {exc}", 1) from None
         except KeyboardInterrupt:
             raise fail("interrupted", 130) from None
         except Exception as exc:  # an internal error: one line, exit 1; THROWCLI_DEBUG=1 re-raises
@@ -99,12 +105,20 @@ FLAGS: dict[str, str] = {
     "radius_range": "--radius-range",
     "radius_profile": "--radius-profile",
     "method": "--method",
+    "repeat": "--repeat",
+    "warmup": "--warmup",
+    "sweep": "--sweep",
+    "sweep_repeat": "--sweep-repeat",
+    "sweep_stride": "--sweep-stride",
+    "knn_large_n": "--knn-large-n",
+    "cli_wall": "--cli-wall",
+    "deadline_ms": "--deadline-ms",
+    "workers": "--workers",
+    "replays": "--replays",
+    "flights": "FLIGHTS",
 }
 
 
-def flag_for(param: str) -> str:
-    """The command-line spelling of a library parameter (``--name-with-dashes`` by default)."""
-    return FLAGS.get(param, "--" + param.replace("_", "-"))
 
 
 class progress:
@@ -114,27 +128,38 @@ class progress:
     ``callback(done, total)`` every long-running library function takes.
     """
 
-    def __init__(self, label: str, total: int | None = None):
+    def __init__(self, label: str, total: int | None = None, staged: bool = False):
         self.label = label
         self.total = total
+        self.staged_only = staged
         self.bar = None
         self.task = None
+        self._stages: dict[str, int] = {}
 
     def __enter__(self) -> "progress":
         if progress_enabled():
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             self.bar = Progress(
-                TextColumn(self.label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                 console=err_console, transient=True,
             )
             self.bar.__enter__()
-            self.task = self.bar.add_task(self.label, total=self.total)
+            if not self.staged_only:
+                self.task = self.bar.add_task(self.label, total=self.total)
         return self
 
     def __call__(self, done: int, total: int) -> None:
         if self.bar is not None:
             self.bar.update(self.task, completed=done, total=total)
+
+    def staged(self, stage: str, done: int, total: int) -> None:
+        """The ``callback(stage, done, total)`` of work in several stages: one bar per stage."""
+        if self.bar is None:
+            return
+        if stage not in self._stages:
+            self._stages[stage] = self.bar.add_task(stage, total=total)
+        self.bar.update(self._stages[stage], completed=done, total=total)
 
     def __exit__(self, *exc) -> None:
         if self.bar is not None:

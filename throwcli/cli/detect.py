@@ -1,38 +1,37 @@
-"""``throwcli detect`` and ``throwcli triangulate``."""
+"""``throwcli detect``: parse the options, run :func:`throwcli.detect.flight.detect_flight`,
+write tracks.csv (and plots), print the summary."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-import pandas as pd
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from throwcli import config
-from throwcli.cli.base import choice, console, err_console, guarded, parse_profile, parse_range, progress_enabled
+from throwcli.cli.base import choice, console, guarded, note, parse_profile, parse_range, progress
 from throwcli.config import DetectParams
-from throwcli.errors import InputError, UsageError
+from throwcli.errors import InputError
 from throwcli.io.atomic import write_csv
 
-DETECTORS = ("ransac", "hough")
-STRATEGIES = ("straightforward", "edge-queue", "inverse")
-DRAWS = ("pythagoras", "trig")
-THRESHOLD_MODES = ("default", "auto", "fixed", "profile")
-BACKGROUND_MODES = ("gate", "subtract", "subtract-gate")
+#: the option defaults are the parameters' defaults
+_DEFAULTS = DetectParams()
+
+
+def _words(words) -> str:
+    return " | ".join(words)
 
 
 @guarded
 def detect_cmd(
     flight: Path = typer.Argument(..., help="Flight folder (flight.toml, offsets.csv, left/, right/, ...)."),
     out: Path = typer.Option(None, "--out", help="Output folder (default: results/<flight name>/)."),
-    detector: str = typer.Option("ransac", help="Circle detector: ransac | hough."),
-    hough_strategy: str = typer.Option(config.HOUGH_STRATEGY, help="Hough voting: straightforward | edge-queue | inverse."),
-    circle_draw: str = typer.Option(config.CIRCLE_DRAW, help="Circle drawing: pythagoras | trig."),
+    detector: str = typer.Option(_DEFAULTS.detector, help=f"Circle detector: {_words(config.DETECTORS)}."),
+    hough_strategy: str = typer.Option(config.HOUGH_STRATEGY, help=f"Hough voting: {_words(config.HOUGH_STRATEGIES)}."),
+    circle_draw: str = typer.Option(config.CIRCLE_DRAW, help=f"Circle drawing: {_words(config.CIRCLE_DRAWS)}."),
     background: bool = typer.Option(True, "--background/--no-background", help="Use the background images (when the flight has them)."),
     background_mode: str = typer.Option(config.BACKGROUND_MODE, help="gate: keep edges on the boundary of the changed region | subtract: thesis eq. 3.4.1 | subtract-gate: both."),
-    thresholds: str = typer.Option("default", help="Canny thresholds: auto | fixed | profile (default: from flight.toml, else auto)."),
+    thresholds: str = typer.Option("default", help=f"Canny thresholds: {_words(m for m in config.THRESHOLD_MODES if m != 'default')} (default: from flight.toml, else auto)."),
     low: float = typer.Option(config.CANNY_LOW, help="Fixed low hysteresis threshold."),
     high: float = typer.Option(config.CANNY_HIGH, help="Fixed high hysteresis threshold."),
     light_profile: str = typer.Option(None, help="Thresholds per frame interval, e.g. '0-30:15:40,31-90:20:60'."),
@@ -42,21 +41,22 @@ def detect_cmd(
     seed: int = typer.Option(config.RANSAC_SEED, help="RANSAC seed."),
     sphere_bias: bool = typer.Option(True, "--sphere-bias/--no-sphere-bias", help="Correct the sphere-image centre bias."),
     track_gate: bool = typer.Option(True, "--track-gate/--no-track-gate", help="Search only where the track (or the cropping unit) says the ball is."),
-    stereo_check: str = typer.Option("auto", help="Pairs the stereo geometry, the ball's size or the track disagree with: reject | prefer (search other candidates, else report anyway) | off; auto: prefer with the background, reject without."),
-    backend: str = typer.Option(config.DEFAULT_BACKEND, help="auto | cpu | cuda | opencv."),
+    stereo_check: str = typer.Option(_DEFAULTS.stereo_check, help="Pairs the stereo geometry, the ball's size or the track disagree with: reject | prefer (search other candidates, else report anyway) | off; auto: prefer with the background, reject without."),
+    backend: str = typer.Option(config.DEFAULT_BACKEND, help=f"{_words(config.BACKENDS)}."),
     plots: bool = typer.Option(False, "--plots", help="Write PNGs of the 3D track and of a few frames."),
 ) -> None:
     """Find the ball in every frame of FLIGHT and write tracks.csv (one row per frame)."""
-    from throwcli.detect.frame import detect_flight
+    from throwcli.detect.flight import detect_flight
+    from throwcli.detect.frame import check_params
     from throwcli.io.flight import load_flight
 
     params = DetectParams(
-        detector=choice(detector, DETECTORS, "--detector"),
-        hough_strategy=choice(hough_strategy, STRATEGIES, "--hough-strategy"),
-        circle_draw=choice(circle_draw, DRAWS, "--circle-draw"),
+        detector=choice(detector, config.DETECTORS, "--detector"),
+        hough_strategy=choice(hough_strategy, config.HOUGH_STRATEGIES, "--hough-strategy"),
+        circle_draw=choice(circle_draw, config.CIRCLE_DRAWS, "--circle-draw"),
         background=background,
-        background_mode=choice(background_mode, BACKGROUND_MODES, "--background-mode"),
-        threshold_mode=choice(thresholds, THRESHOLD_MODES, "--thresholds"),
+        background_mode=choice(background_mode, config.BACKGROUND_MODES, "--background-mode"),
+        threshold_mode=choice(thresholds, config.THRESHOLD_MODES, "--thresholds"),
         low=low,
         high=high,
         light_profile=parse_profile(light_profile, "--light-profile"),
@@ -66,32 +66,27 @@ def detect_cmd(
         seed=seed,
         sphere_bias=sphere_bias,
         track_gate=track_gate,
-        stereo_check=choice(stereo_check, ("auto", "reject", "prefer", "off"), "--stereo-check"),
+        stereo_check=choice(stereo_check, config.STEREO_CHECKS, "--stereo-check"),
         backend=backend,
     )
-    if low < 0 or high <= 0 or low > high:
-        raise UsageError(f"thresholds must satisfy 0 <= --low <= --high and --high > 0; got {low:g}, {high:g}")
+    check_params(params)  # the thresholds as given, before the flight is read
     fl = load_flight(flight)
     for w in fl.warnings:
-        err_console.print(f"warning: {w}", soft_wrap=True, markup=False, highlight=False)
+        note(f"warning: {w}")
     if background and not fl.has_background:
-        err_console.print(f"warning: {fl.path}: no background images; detecting without background subtraction", soft_wrap=True, markup=False)
+        note(f"warning: {fl.path}: no background images; detecting without background subtraction")
     out_dir = out if out is not None else Path("results") / fl.name
-    if progress_enabled():
-        with Progress(TextColumn("detect"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=err_console, transient=True) as bar:
-            task = bar.add_task("frames", total=len(fl.frames))
-            result = detect_flight(fl, params, progress=lambda done, total: bar.update(task, completed=done))
-    else:
-        result = detect_flight(fl, params)
+    with progress("detect", total=len(fl.frames)) as bar:
+        result = detect_flight(fl, params, progress=bar)
     path = write_csv(result.tracks, out_dir / "tracks.csv")
     if plots:
         from throwcli.plots.detect import plot_detection
 
         for p in plot_detection(result, fl, out_dir):
-            err_console.print(f"wrote {p}", markup=False, highlight=False)
+            note(f"wrote {p}")
     _print_summary(result, path)
     for msg in result.summary.input_problems:
-        err_console.print(f"error: {msg}", soft_wrap=True, markup=False, highlight=False)
+        note(f"error: {msg}")
     if result.summary.input_problems:
         raise typer.Exit(InputError.exit_code)
 

@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 
 from throwcli import config
-from throwcli.cli.base import guarded, parse_triple, say
+from throwcli.cli.base import guarded, parse_triple, progress, say
 from throwcli.errors import UsageError
 
 
@@ -50,8 +50,14 @@ def evaluate_cmd(
         sel = {m: all_methods[m] for m in want}
     else:
         sel = all_methods
-    res = run_evaluation(db, list(flights or []) + list(more_flights or []), ns, out, max_queries=max_queries, fps=fps, centre=centre, radius=radius, methods=sel, plots=plots)
+    with progress("evaluating") as bar:
+        res = run_evaluation(db, list(flights or []) + list(more_flights or []), ns, out, max_queries=max_queries, fps=fps,
+                             centre=centre, radius=radius, methods=sel, progress=bar)
     table = res.table
+    if plots:
+        from throwcli.plots.predict import plot_evaluation
+
+        plot_evaluation(table, out / "evaluation.png")
     say(f"[bold]evaluate[/bold] {db}: {res.n_loo} leave-one-out queries, {res.n_flights} flight queries, n = {', '.join(map(str, ns))} ({res.elapsed_s:.1f} s)")
     for source in table["source"].unique():
         sub = table[(table["source"] == source) & (table["metric"] == "end")]

@@ -1,46 +1,20 @@
-"""``throwcli predict`` and ``throwcli evaluate``: k-NN flight prediction (thesis 2.2.7, 3.9)."""
+"""``throwcli predict``: k-NN flight prediction (thesis 2.2.7, 3.9)."""
 
 from __future__ import annotations
 
-import tomllib
+import time
 from pathlib import Path
-from typing import List, Optional
+from typing import Optional
 
 import numpy as np
 import typer
 
 from throwcli import config
-from throwcli.cli.base import choice, console, err_console, guarded, parse_triple, progress_enabled, say
-from throwcli.errors import InputError, ThrowcliError, UsageError
+from throwcli.cli.base import choice, guarded, note, parse_triple, progress, say
+from throwcli.errors import InputError, UsageError
 
 
-def _flight_toml(folder: Path) -> dict:
-    path = folder / "flight.toml"
-    if not path.is_file():
-        raise InputError(folder, "not a flight folder (no flight.toml)")
-    try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(path, f"not valid TOML ({exc})") from None
-
-
-def _catch_zone_from_toml(meta: dict, path: Path):
-    cz = meta.get("catch_zone")
-    if not isinstance(cz, dict):
-        return None, None
-    centre = cz.get("centre", cz.get("center"))
-    radius = cz.get("radius")
-    try:
-        c = None if centre is None else tuple(float(v) for v in centre)
-        r = None if radius is None else float(radius)
-    except (TypeError, ValueError):
-        raise InputError(path / "flight.toml", "[catch_zone] centre must be [x, y, z] and radius a number") from None
-    if c is not None and len(c) != 3:
-        raise InputError(path / "flight.toml", "[catch_zone] centre must have three numbers")
-    return c, r
-
-
-def _find_truth(inp: Path, folder_meta: bool) -> Path | None:
+def _find_truth(inp: Path) -> Path | None:
     """truth.csv of a flight folder, beside a tracks.csv, or flights/<name>/truth.csv."""
     if inp.is_dir():
         p = inp / "truth.csv"
@@ -52,34 +26,32 @@ def _find_truth(inp: Path, folder_meta: bool) -> Path | None:
 
 
 def _load_input(inp: Path, fps: float | None):
-    """Observation from a flight folder (via detect), a tracks.csv or a t,x,y,z CSV."""
+    """The observation and the flight settings it borrows (fps, catch zone), or None.
+
+    A flight folder is detected first (its flight.toml must be valid); a tracks.csv from
+    detect sits in results/<flight>/, so flights/<flight>/flight.toml is borrowed when readable.
+    """
+    from throwcli.io.flight import load_flight, load_settings
     from throwcli.io.tracks import load_observation, observation_from_frame
 
     if inp.is_dir():
-        meta = _flight_toml(inp)
-        try:
-            from throwcli.detect.frame import detect_flight  # the lead's detect pipeline
-        except ImportError:
-            raise ThrowcliError(
-                f"{inp}: predicting from a flight folder needs the detect pipeline (throwcli.detect.frame.detect_flight), "
-                "which is not available in this build; run `throwcli detect` and pass its tracks.csv"
-            ) from None
-        res = detect_flight(inp, params=None)
-        flight_fps = float(meta.get("fps", fps or config.DEFAULT_FPS))
-        return observation_from_frame(res.tracks, inp / "tracks.csv", fps or flight_fps), meta
+        from throwcli.detect.flight import detect_flight
+
+        flight = load_flight(inp)
+        res = detect_flight(flight, params=None)
+        return observation_from_frame(res.tracks, inp / "tracks.csv", fps or flight.settings.fps), flight.settings
     if not inp.exists():
         raise InputError(inp, "no such file or folder")
-    meta = {}
-    # a tracks.csv from detect sits in results/<flight>/: borrow that flight's fps and catch zone
-    flight = Path("flights") / inp.parent.name
-    if (flight / "flight.toml").is_file():
+    settings = None
+    toml = Path("flights") / inp.parent.name / "flight.toml"
+    if toml.is_file():
         try:
-            meta = _flight_toml(flight)
-        except InputError:
-            meta = {}
-    if fps is None and "fps" in meta:
-        fps = float(meta["fps"])
-    return load_observation(inp, fps), meta
+            settings = load_settings(toml)
+        except InputError as exc:
+            note(f"warning: not borrowing the fps or catch zone of {toml.parent}: {exc}")
+    if fps is None and settings is not None:
+        fps = settings.fps
+    return load_observation(inp, fps), settings
 
 
 @guarded
@@ -103,20 +75,21 @@ def predict_cmd(
     plots: bool = typer.Option(False, "--plots", help="Write PNG plots."),
 ) -> None:
     """Predict the rest of a flight after every observed frame count, from the k best reference throws."""
-    import time
-
     from throwcli.io.atomic import write_csv
     from throwcli.io.database import load_database
     from throwcli.io.tracks import load_truth
-    from throwcli.predict.predictor import PredictParams, predict_progressive, result_tables, truth_errors
+    from throwcli.predict.progressive import predict_progressive
+    from throwcli.predict.tables import prediction_errors, result_tables
+    from throwcli.config import PredictParams
 
-    mode = choice(mode, ("positions", "deltas"), "--mode")
-    resample = choice(resample, ("linear", "cubic"), "--resample")
+    mode = choice(mode, config.KNN_MODES, "--mode")
+    resample = choice(resample, config.DB_RESAMPLES, "--resample")
     if fps is not None and not fps > 0:
         raise UsageError(f"--fps must be positive; got {fps}")
     centre_opt = parse_triple(catch_centre, "--catch-centre")
-    obs, meta = _load_input(input, fps)
-    c_toml, r_toml = _catch_zone_from_toml(meta, input if input.is_dir() else Path("flights") / input.parent.name)
+    obs, settings = _load_input(input, fps)
+    c_flight = settings.catch_centre if settings is not None else None
+    r_flight = settings.catch_radius if settings is not None else None
     params = PredictParams(
         k=k,
         mode=mode,
@@ -126,34 +99,26 @@ def predict_cmd(
         subframe=subframe,
         min_observed=min_observed,
         t_move=t_move,
-        catch_centre=centre_opt or c_toml or config.CATCH_ZONE_CENTRE,
-        catch_radius=catch_radius if catch_radius is not None else (r_toml or config.CATCH_ZONE_RADIUS),
+        catch_centre=centre_opt or c_flight or config.CATCH_ZONE_CENTRE,
+        catch_radius=catch_radius if catch_radius is not None else (r_flight or config.CATCH_ZONE_RADIUS),
     ).validate()
     ref = load_database(db, fps=obs.fps, resample=resample)
-    if k > ref.n_trajectories:
-        raise UsageError(f"--k {k} is larger than the number of reference trajectories ({ref.n_trajectories})")
     if len(obs) < min_observed:
         raise InputError(obs.source, f"only {len(obs)} frames with a position span; --min-observed is {min_observed}")
     out_dir = out or Path("results") / (input.name if input.is_dir() else input.stem if input.name != "tracks.csv" else input.parent.name)
     t0 = time.perf_counter()
-    if progress_enabled():
-        from rich.progress import Progress
-
-        with Progress(console=err_console, transient=True) as bar:
-            task = bar.add_task("predicting", total=max(len(obs) - min_observed + 1, 1))
-            res = predict_progressive(obs, ref, params, progress=lambda d, n: bar.update(task, completed=d))
-    else:
-        res = predict_progressive(obs, ref, params)
+    with progress("predicting", max(len(obs) - min_observed + 1, 1)) as bar:
+        res = predict_progressive(obs, ref, params, progress=bar)
     elapsed = time.perf_counter() - t0
-    pred_df, match_df, icpt_df = result_tables(res, ref)
+    pred_df, match_df, icpt_df = result_tables(res)
     write_csv(pred_df, out_dir / "predictions.csv")
     write_csv(match_df, out_dir / "matches.csv")
     write_csv(icpt_df, out_dir / "intercept.csv")
 
-    truth_path = truth or _find_truth(input, True)
+    truth_path = truth or _find_truth(input)
     errs = None
     if truth_path is not None:
-        errs = truth_errors(res, load_truth(truth_path))
+        errs = prediction_errors(res, load_truth(truth_path))
         write_csv(errs, out_dir / "prediction_errors.csv")
     if plots:
         from throwcli.plots.predict import plot_errors, plot_predictions

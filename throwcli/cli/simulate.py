@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from throwcli.cli.base import console, err_console, guarded, progress_enabled
+from throwcli.cli.base import console, guarded, progress
 from throwcli.errors import UsageError
 
 
@@ -39,22 +39,9 @@ def simulate_cmd(
     from throwcli.simulate import simulate
 
     t0 = time.perf_counter()
-    if progress_enabled():
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                      TimeElapsedColumn(), console=err_console, transient=True) as bar:
-            tasks: dict[str, int] = {}
-            names = {"scene": "scene", "frames": "frames", "flight": "flights", "db": "database"}
-
-            def report(stage: str, done: int, total: int) -> None:
-                if stage not in tasks:
-                    tasks[stage] = bar.add_task(names.get(stage, stage), total=total)
-                bar.update(tasks[stage], completed=done, total=total)
-
-            result = simulate(out, flights=flights, seed=seed, db_size=db_size, clutter=clutter, progress=report, max_frames=max_frames, radius_profile=radius_profile)
-    else:
-        result = simulate(out, flights=flights, seed=seed, db_size=db_size, clutter=clutter, max_frames=max_frames, radius_profile=radius_profile)
+    with progress("simulate", staged=True) as bar:
+        result = simulate(out, flights=flights, seed=seed, db_size=db_size, clutter=clutter, progress=bar.staged,
+                          max_frames=max_frames, radius_profile=radius_profile)
     dt = time.perf_counter() - t0
     kind = "cluttered" if clutter else "plain"
     for folder, n in zip(result.flights, result.frames):

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
+from throwcli import config
 from throwcli.cli.base import choice, console, guarded
 from throwcli.errors import UsageError
 from throwcli.io.atomic import write_csv
@@ -17,15 +18,15 @@ def triangulate_cmd(
     calibration: Path = typer.Argument(..., help="OpenCV FileStorage (.yaml/.yml/.json/.xml) or Bouguet Calib_Results_stereo.mat."),
     pixels: Path = typer.Argument(..., help="CSV with left_u,left_v,right_u,right_v (distorted full-frame pixels)."),
     out: Path = typer.Option(None, "--out", help="Output CSV (default: <pixels stem>_points.csv beside it)."),
-    method: str = typer.Option("dlt", help="dlt | midpoint."),
+    method: str = typer.Option("dlt", help=f"{' | '.join(config.TRIANGULATION_METHODS)}."),
     world_from_left: str = typer.Option(None, help="16 comma-separated numbers (row-major 4x4) for calibrations without one."),
 ) -> None:
     """Triangulate pixel pairs; adds x,y,z (left camera frame) and xw,yw,zw where a world transform is known."""
     from throwcli.io.calibration import load_calibration
     from throwcli.io.table import read_numeric_csv
-    from throwcli.stages.stereo import METHODS, triangulate
+    from throwcli.stages.stereo import triangulate
 
-    method = choice(method, METHODS, "--method")
+    method = choice(method, config.TRIANGULATION_METHODS, "--method")
     W = None
     if world_from_left is not None:
         try:

@@ -1,10 +1,12 @@
 """The CUDA frame detector behind :class:`throwcli.detect.frame.FrameDetector` (``--backend cuda``).
 
-Same calls and results as :class:`throwcli.detect.cpu.CpuImpl`: ``circles`` runs
-background subtraction and Canny for both images in one launch per kernel, then RANSAC
+Built by :func:`throwcli.detect.backend.build_frame_impl`, which imports this module only
+when the backend is cuda (so numba-cuda is never imported without a GPU). Same calls and
+results as :class:`throwcli.detect.cpu.CpuImpl`: ``circles`` runs background subtraction and Canny for both images in one launch per kernel, then RANSAC
 (both images in one launch, one block each) or Hough on the device; the small results
 come back through page-locked buffers and the least-squares refinement runs on the host
-with the CPU code. ``triangulate`` is the CPU's (one point per frame: thesis 3.8 places
+with the CPU code. ``triangulate`` is the shared host one of
+:class:`~throwcli.detect.base.FrameImpl` (one point per frame: thesis 3.8 places
 triangulation on the host). The full-frame backgrounds are uploaded once per flight.
 """
 
@@ -16,20 +18,20 @@ from types import SimpleNamespace
 import numpy as np
 
 from throwcli import config
-from throwcli.detect.cpu import _Base, frame_seed
+from throwcli.detect.base import FrameImpl, FrameSetup, frame_seed
 from throwcli.types import CIRCLE_BAD_WINDOW, CIRCLE_NO_EDGES, CIRCLE_TOO_FEW, CircleFit
 
 
-class CudaImpl(_Base):
+class CudaImpl(FrameImpl):
     """numba-cuda stages for one flight; buffers sized for subimages of ``shape``."""
 
-    def __init__(self, det, shape):
-        super().__init__(det, shape)
+    def __init__(self, setup: FrameSetup):
+        super().__init__(setup)
         from throwcli.stages.canny_cuda import CudaCannyWorkspace
 
         h, w = self.shape
         self.ws = CudaCannyWorkspace(h, w, 2)
-        self.ws.set_backgrounds(det.backgrounds)
+        self.ws.set_backgrounds(setup.backgrounds)
         self.stack = np.zeros((2, h, w), dtype=np.uint8)
         self.masks = np.zeros((2, h, w), dtype=np.uint8)
         self._host_edges = None
@@ -46,7 +48,8 @@ class CudaImpl(_Base):
 
             self.hws = CudaHoughWorkspace((h, w), 11, None, stream=self.ws.stream)
 
-    def circles(self, left, right, offl, offr, th, windows, gates, timings):
+    def circles(self, frame: int, left, right, offl, offr, th, windows, gates, timings):
+        """One circle per image of frame ``frame`` (see :class:`~throwcli.detect.base.FrameImpl`)."""
         from throwcli.stages.canny_cuda import run_pair_device
 
         t0 = time.perf_counter_ns()
@@ -59,8 +62,8 @@ class CudaImpl(_Base):
             self.lows[:] = th[0]
             self.highs[:] = th[1]
         t1 = time.perf_counter_ns()
-        bgs = self.det.backgrounds
-        mode = getattr(self.params, "background_mode", "subtract")
+        bgs = self.setup.backgrounds
+        mode = self.params.background_mode
         gate = bgs is not None and mode in ("gate", "subtract-gate")
         # gate mode: the CPU's lower automatic thresholds (clutter is gated away afterwards)
         gate_auto = config.gate_auto_params()
@@ -75,7 +78,7 @@ class CudaImpl(_Base):
         self._last_n = n
         used_t = ((float(used[0, 0]), float(used[0, 1])), (float(used[1, 0]), float(used[1, 1])))
         t2 = time.perf_counter_ns()
-        fits = self._fit(n, windows)
+        fits = self._fit(frame, n, windows)
         t3 = time.perf_counter_ns()
         if timings is not None:
             timings["prepare"] = (t1 - t0) / 1e6
@@ -106,7 +109,7 @@ class CudaImpl(_Base):
         npts[:2] = counts
         self._host_edges = edges
 
-    def _fit(self, n, windows):
+    def _fit(self, frame, n, windows):
         p = self.params
         ws = self.ws
         if p.detector == "ransac":
@@ -116,7 +119,7 @@ class CudaImpl(_Base):
             self.rmins[0], self.rmaxs[0] = windows[0]
             self.rmins[1], self.rmaxs[1] = windows[1]
             rng = config.CUDA_RANSAC_RNG
-            seed = frame_seed(p.seed, self.det.current_frame)
+            seed = frame_seed(p.seed, frame)
             st, _ = rc.launch_device(
                 self.rws, ws.d_edges, ws.d_points, n, self.rmins, self.rmaxs, p.trials, seed, p.inlier_tol,
                 p.circle_draw, (0, 1), ws.d_npts, rng,
@@ -155,10 +158,10 @@ class CudaImpl(_Base):
             self.hws.ensure((h, w), nr, hi)
             hg.vote_device(self.hws, ws.d_edges, i, ws.d_points, n[i], lo, hi, p.hough_strategy, method)
             votes, k, y, x = hg.max_device(self.hws, nr, config.CUDA_HOUGH_MAX_SEARCH)
-            out.append(hg.finish_fit(votes, k, y, x, lo, self.points[i], p.refine))
+            out.append(hc.finish_fit(votes, k, y, x, lo, self.points[i], p.refine))
         return tuple(out)
 
-    def candidates(self, kmax: int):
+    def candidates(self, frame: int, kmax: int):
         """Distinct candidate circles per image from the last frame's RANSAC trials (the
         CPU's ``ransac_candidates`` on the device trials' scores; trials are run here when
         the detector is Hough or the generator is not the counter-based one)."""
@@ -170,7 +173,7 @@ class CudaImpl(_Base):
         p = self.params
         n = self._last_n
         ws = self.ws
-        seed = frame_seed(p.seed, self.det.current_frame)
+        seed = frame_seed(p.seed, frame)
         if p.detector != "ransac" or config.CUDA_RANSAC_RNG != "counter":
             if not hasattr(self, "rws"):
                 self.rws = rc.CudaRansacWorkspace(self.shape, p.trials, 2, stream=ws.stream)
@@ -184,6 +187,7 @@ class CudaImpl(_Base):
         return ransac_candidates(pts, np.array(n, np.int64), self.rmins, self.rmaxs, seed,
                                  SimpleNamespace(scores=np.ascontiguousarray(scores).reshape(-1)), p.trials, kmax)
 
-    def last_edges(self):
+    def last_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the last frame's edge maps (left, right), gated ones where gated."""
         e = self._host_edges if self._host_edges is not None else self.ws.fetch_edges(2)
         return (e[0].copy(), e[1].copy())

@@ -1,41 +1,53 @@
-"""The detection pipeline (thesis 3.3-3.8): for each frame of a flight, background
-subtraction, Canny, RANSAC or Hough for both images, then triangulation and the world
-transform. Returns plain dataclasses; the CLI prints and writes them.
+"""One stereo frame at a time (thesis 3.3-3.8): the radius window and the track gate from
+the ball's predicted position, circle detection in both images by the backend, then
+triangulation, the stereo-consistency verdict and the track.
 
-Per-flight state (workspaces, packed calibration, the radius-window tracker) is built once by
-:class:`FrameDetector`; the per-frame path allocates nothing large.
+:class:`FrameDetector` keeps the per-flight state (the backend's buffers, built once at the
+first frame's size; the track of recent 3D positions); the per-frame path allocates nothing
+large. :func:`throwcli.detect.flight.detect_flight` runs it over a whole flight.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Callable
+from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
-import pandas as pd
 
 from throwcli import config
-from throwcli.backends import resolve_backend
+from throwcli.camera import project_point
 from throwcli.config import DetectParams
-from throwcli.errors import InputError, UsageError
-from throwcli.io.flight import Flight, load_flight
-from throwcli.camera import _project_one
-from throwcli.stages.stereo import METHODS, StereoRig
+from throwcli.detect.backend import backend_params, build_frame_impl, check_backend
+from throwcli.detect.base import FrameSetup
+from throwcli.errors import ParameterError
+from throwcli.io.flight import Flight
+from throwcli.stages.stereo import StereoPoint, StereoRig
 from throwcli.types import CircleFit
 
-TRACK_COLUMNS = ["frame", "t", "status", "left_u", "left_v", "left_r", "right_u", "right_v", "right_r", "x", "y", "z"]
-#: Statuses that mean the input data was bad (the command exits 3 after writing every row).
-INPUT_STATUSES = {
-    "no_left", "no_right", "no_offsets", "bad_offsets", "duplicate_offsets", "duplicate_frame",
-    "unreadable", "outside_background",
-}
-#: --stereo-check: reject unconfirmed pairs, prefer confirmed candidates but report the rest,
-#: or off; auto = prefer with the background images, reject without
-STEREO_CHECKS = ("auto", "reject", "prefer", "off")
-# verdicts of FrameDetector._consistent
-_CONSISTENT, _OFF_TRACK, _INCONSISTENT = 0, 1, 2
+#: The triangulation method of the detector (DLT: the estimator with an OpenCV reference).
+TRIANGULATION_METHOD = "dlt"
+
+
+class Verdict(IntEnum):
+    """How a triangulated pair agrees with the stereo geometry, the ball's size and the track."""
+
+    CONSISTENT = 0  # small residual, both radii as the depth says, near the track's prediction
+    OFF_TRACK = 1  # geometry and size agree, but the position is far from the prediction
+    INCONSISTENT = 2  # the residual or a radius disagrees
+
+
+class ExpectedView(NamedTuple):
+    """Where the ball should appear in one image (full-frame px)."""
+
+    u: float
+    v: float
+    r: float
+    #: how far (px) the centre may be from (u, v)
+    uncertainty: float
+    #: half-width of the radius window as a fraction of r
+    radius_fraction: float
 
 
 @dataclass
@@ -62,72 +74,48 @@ class FrameResult:
         return self.status == "ok"
 
 
-@dataclass
-class DetectSummary:
-    frames: int
-    ok: int
-    failed: dict[str, int]
-    median_residual_px: float
-    error_median_mm: float | None = None
-    error_p95_mm: float | None = None
-    tracking_error_mm: float | None = None
-    input_problems: list[str] = field(default_factory=list)
+#: DetectParams fields whose value must be one of a vocabulary of :mod:`throwcli.config`
+_VOCABULARIES = (
+    ("detector", config.DETECTORS),
+    ("hough_strategy", config.HOUGH_STRATEGIES),
+    ("circle_draw", config.CIRCLE_DRAWS),
+    ("background_mode", config.BACKGROUND_MODES),
+    ("threshold_mode", config.THRESHOLD_MODES),
+    ("stereo_check", config.STEREO_CHECKS),
+)
 
 
-@dataclass
-class DetectResult:
-    flight: str
-    backend: str
-    params: DetectParams
-    frames: list[FrameResult]
-    tracks: pd.DataFrame
-    summary: DetectSummary
-    world: bool
-    #: a few frames kept for plots: frame -> (left, right, edges_left, edges_right)
-    samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+def check_params(params: DetectParams) -> None:
+    """Check the detection parameters' words and thresholds.
+
+    Parameters
+    ----------
+    params : DetectParams
+
+    Raises
+    ------
+    ParameterError
+        Naming the first parameter that is not one of its vocabulary's words, or thresholds
+        that do not satisfy ``0 <= low <= high`` and ``high > 0``.
+    """
+    for name, allowed in _VOCABULARIES:
+        value = getattr(params, name)
+        if value not in allowed:
+            raise ParameterError(name, f"must be one of {', '.join(allowed)}; got '{value}'")
+    if params.low < 0:
+        raise ParameterError("low", f"must be >= 0; got {params.low:g}")
+    if params.high <= 0:
+        raise ParameterError("high", f"must be > 0; got {params.high:g}")
+    if params.low > params.high:
+        raise ParameterError("low", f"must not exceed high ({params.high:g}); got {params.low:g}")
 
 
-# --- parameter resolution ------------------------------------------------------------------
-
-
-def resolve_params(flight: Flight, params: DetectParams) -> DetectParams:
-    """Fill what the options left open from flight.toml, and check the result."""
-    s = flight.settings
-    p = DetectParams(**{k: getattr(params, k) for k in params.__dataclass_fields__})
-    if p.threshold_mode == "default":
-        if p.light_profile or s.light_profile:
-            p.threshold_mode = "profile"
-        elif s.low is not None or s.high is not None:
-            p.threshold_mode = "fixed"
-        else:
-            p.threshold_mode = "auto"
-    if p.threshold_mode == "fixed":
-        if s.low is not None and params.low == config.CANNY_LOW:
-            p.low = s.low
-        if s.high is not None and params.high == config.CANNY_HIGH:
-            p.high = s.high
-    if p.threshold_mode == "profile" and not p.light_profile:
-        p.light_profile = list(s.light_profile)
-        if not p.light_profile:
-            raise UsageError("--thresholds profile needs a light profile (--light-profile or flight.toml [detection].light_profile)")
-    if p.radius_range is None and not p.radius_profile:
-        if s.radius_profile:
-            p.radius_profile = list(s.radius_profile)
-        elif s.radius_range is not None:
-            p.radius_range = s.radius_range
-    if p.low > p.high:
-        raise UsageError(f"--low {p.low:g} is above --high {p.high:g}")
-    return p
-
-
-def _profile_lookup(profile, frame: int):
+def _profile_lookup(profile, frame: int) -> tuple[float, float] | None:
+    # the (a, b) of the profile entry (first, last, a, b) that covers frame, or None
     for first, last, a, b in profile:
         if first <= frame <= last:
             return a, b
     return None
-
-
-# --- per-flight detector -------------------------------------------------------------------
 
 
 class FrameDetector:
@@ -136,40 +124,72 @@ class FrameDetector:
     Parameters
     ----------
     flight : Flight
-    params : DetectParams (resolved)
-    backend : "cpu" | "opencv" | "cuda"
+    params : DetectParams
+        Resolved (:func:`throwcli.detect.flight.resolve_params`).
+    backend : {"cpu", "opencv", "cuda"}
+        A resolved backend (:func:`throwcli.backends.resolve_backend`).
+
+    Raises
+    ------
+    ParameterError
+        For a parameter out of its range or vocabulary, or an unknown backend.
     """
 
     def __init__(self, flight: Flight, params: DetectParams, backend: str):
+        check_params(params)
         self.flight = flight
-        if backend == "opencv":
-            # the reference stays a plain OpenCV pipeline: no gate, no stereo check
-            params = DetectParams(**{**params.__dict__, "track_gate": False, "stereo_check": "off"})
-        self.params = params
-        self.backend = backend
+        self.backend = check_backend(backend)
+        self.params = params = backend_params(backend, params)
         self.rig = StereoRig(flight.calibration)
-        self.method = METHODS.index("dlt")
         self.ball_radius = flight.settings.ball_radius_m
         self.backgrounds = flight.backgrounds() if params.background else None
-        if params.stereo_check not in STEREO_CHECKS:
-            raise UsageError(f"--stereo-check must be one of {', '.join(STEREO_CHECKS)}; got '{params.stereo_check}'")
         # with the background the gated edges are reliable, so an unconfirmed pair is still
         # the best answer; without it clutter makes unconfirmed pairs mostly wrong
         self.check_mode = params.stereo_check if params.stereo_check != "auto" else (
             "prefer" if self.backgrounds is not None else "reject")
+        self._impl = None  # built at the first frame, for its size
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track (history, prediction, off-track count): the next frame starts a
+        new one, as at the start of a flight. The backend's buffers are kept."""
         self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
-        self._impl = None  # built lazily at the first frame size
         self._pred = None  # this frame's track prediction (X_left, gap, points) or None
         self._off_track = 0  # consecutive frames whose consistent pair left the track
-        self.current_frame = 0
+
+    def last_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the edge maps (left, right subimage) of the last detected frame."""
+        if self._impl is None:
+            raise RuntimeError("last_edges() needs a detected frame first")
+        return self._impl.last_edges()
+
+    def _setup(self, shape: tuple[int, int]) -> FrameSetup:
+        return FrameSetup(
+            params=self.params, rig=self.rig, method=TRIANGULATION_METHOD, ball_radius=self.ball_radius,
+            sphere_bias=self.params.sphere_bias, backgrounds=self.backgrounds,
+            calibration=self.flight.calibration, shape=tuple(shape),
+        )
 
     # radius window and track gate (thesis 3.6: a window around the expected radius) ------
-    def expected_views(self, frame: int, offsets, shape):
-        """Predicted (u, v, r, centre uncertainty, radius fraction) per full frame, or None.
+    def expected_views(self, frame: int, offsets, shape) -> tuple[ExpectedView, ExpectedView] | None:
+        """Where the ball should appear in the left and right image, or None.
 
         From the track when recent good frames exist; otherwise from the cropping unit,
         which centres each subimage roughly on the ball (thesis 3.1): triangulating the two
         subimage centres gives a rough 3D position, hence a radius window and a gate.
+
+        Parameters
+        ----------
+        frame : int
+        offsets : ((x, y), (x, y))
+            The left and right subimage's offset in the full frame.
+        shape : (height, width)
+            The subimages' size.
+
+        Returns
+        -------
+        (ExpectedView, ExpectedView) or None
+            None without a track and without a usable crop prior.
         """
         pred = self._predict_left(frame)
         self._pred = pred
@@ -186,8 +206,7 @@ class FrameDetector:
                     return None  # a crop clamped at the frame's edge is not centred on the ball
             cu = np.array([[offsets[0][0] + (w - 1) / 2, offsets[0][1] + (h - 1) / 2]])
             cv = np.array([[offsets[1][0] + (w - 1) / 2, offsets[1][1] + (h - 1) / 2]])
-            out = self.rig.triangulate_one(cu[0, 0], cu[0, 1], cv[0, 0], cv[0, 1])
-            X = out[0:3]
+            X = self.rig.triangulate_one(cu[0, 0], cu[0, 1], cv[0, 0], cv[0, 1]).X_left
             if not np.all(np.isfinite(X)):
                 return None
             unc = config.CROP_PRIOR_PX
@@ -199,13 +218,27 @@ class FrameDetector:
         for Xc, cam in ((X, calib.left), (Xr, calib.right)):
             if Xc[2] <= self.ball_radius:
                 return None
-            uv = _project_one(Xc[0], Xc[1], Xc[2], cam.K, cam.dist14, cam.tilt)
+            uv = project_point(Xc[0], Xc[1], Xc[2], cam.K, cam.dist14, cam.tilt)
             r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
             g = unc if unc is not None else config.GATE_CENTRE_PX + config.GATE_CENTRE_FRACTION * r + config.GATE_GAP_PX * (gap - 1)
-            views.append((float(uv[0]), float(uv[1]), float(r), float(g), float(frac)))
-        return views
+            views.append(ExpectedView(float(uv[0]), float(uv[1]), float(r), float(g), float(frac)))
+        return (views[0], views[1])
 
     def radius_windows(self, frame: int, views=None) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The (rmin, rmax) radius window per image, px.
+
+        Parameters
+        ----------
+        frame : int
+        views : (ExpectedView, ExpectedView), optional
+            From :meth:`expected_views`.
+
+        Returns
+        -------
+        ((rmin, rmax), (rmin, rmax))
+            The fixed window or the radius profile's when the parameters give one, else a
+            window around each view's expected radius (the initial window without views).
+        """
         p = self.params
         if p.radius_range is not None:
             return (p.radius_range, p.radius_range)
@@ -216,18 +249,32 @@ class FrameDetector:
         if views is None:
             return (config.RADIUS_INITIAL, config.RADIUS_INITIAL)
         out = []
-        for _, _, r, _, frac in views:
-            half = frac * r + config.RADIUS_WINDOW_PAD_PX
-            out.append((max(2.0, r - half), r + half))
+        for view in views:
+            half = view.radius_fraction * view.r + config.RADIUS_WINDOW_PAD_PX
+            out.append((max(2.0, view.r - half), view.r + half))
         return (out[0], out[1])
 
     def gates(self, views, windows, offsets) -> np.ndarray | None:
-        """Annulus per image (subimage px) where the ball's edge points can lie."""
+        """Annulus per image (subimage px) where the ball's edge points can lie.
+
+        Parameters
+        ----------
+        views : (ExpectedView, ExpectedView) or None
+        windows : ((rmin, rmax), (rmin, rmax))
+        offsets : ((x, y), (x, y))
+
+        Returns
+        -------
+        (2, 4) float64 or None
+            ``(u, v, inner radius, outer radius)`` per image; None without views or with
+            the track gate off.
+        """
         if views is None or not self.params.track_gate:
             return None
         g = np.zeros((2, 4))
-        for i, ((u, v, _, unc, _), (rmin, rmax), off) in enumerate(zip(views, windows, offsets)):
-            g[i] = (u - off[0], v - off[1], max(0.0, rmin - unc), rmax + unc)
+        for i, (view, (rmin, rmax), off) in enumerate(zip(views, windows, offsets)):
+            unc = view.uncertainty
+            g[i] = (view.u - off[0], view.v - off[1], max(0.0, rmin - unc), rmax + unc)
         return g
 
     def _predict_left(self, frame: int):
@@ -263,29 +310,40 @@ class FrameDetector:
         return None
 
     def detect(self, frame: int, left: np.ndarray, right: np.ndarray, timings: dict[str, float] | None = None) -> FrameResult:
-        """Detect and localise the ball in one stereo frame (images already loaded)."""
-        from throwcli.detect.cpu import build_impl
+        """Detect and localise the ball in one stereo frame (images already loaded).
 
+        Parameters
+        ----------
+        frame : int
+            The frame number (an entry of the flight's offsets).
+        left, right : (h, w) uint8
+            The frame's subimages.
+        timings : dict, optional
+            Filled with per-stage milliseconds.
+
+        Returns
+        -------
+        FrameResult
+        """
         e = self.flight.entries[frame]
         t = frame / self.flight.fps
-        self.current_frame = frame
         if self._impl is None or self._impl.shape != left.shape:
-            self._impl = build_impl(self, left.shape)
+            self._impl = build_frame_impl(self.backend, self._setup(left.shape))
         t0 = time.perf_counter_ns()
         views = self.expected_views(frame, (e.left_offset, e.right_offset), left.shape)
         windows = self.radius_windows(frame, views)
         gates = self.gates(views, windows, (e.left_offset, e.right_offset))
         th = self.thresholds(frame)
         res = FrameResult(frame=frame, t=t, status="ok", windows=windows)
-        fits, used_th = self._impl.circles(left, right, e.left_offset, e.right_offset, th, windows, gates, timings)
+        fits, used_th = self._impl.circles(frame, left, right, e.left_offset, e.right_offset, th, windows, gates, timings)
         res.left, res.right = fits
         res.thresholds = used_th
         t1 = time.perf_counter_ns()
         sol = self._solve(fits, e) if fits[0].ok and fits[1].ok else None
-        if self.check_mode != "off" and (sol is None or sol[1] != _CONSISTENT):
+        if self.check_mode != "off" and (sol is None or sol[1] != Verdict.CONSISTENT):
             # inconsistent or missing: search the detectors' other candidates for a pair
             # that the stereo geometry and the ball's known size agree on
-            alt = self._acquire(e)
+            alt = self._acquire(frame, e)
             if alt is not None:
                 fits, sol = alt
                 res.left, res.right = fits
@@ -303,71 +361,72 @@ class FrameDetector:
             res.status = "triangulation_failed"
             self._record_timing(timings, "total", t0)
             return res
-        out, verdict = sol
-        res.residual = float(out[6])
+        point, verdict = sol
+        res.residual = point.residual
         check = self.check_mode
-        if check != "off" and verdict == _OFF_TRACK:
+        if check != "off" and verdict == Verdict.OFF_TRACK:
             # geometry agrees but the track does not: after a few such frames the track,
             # not the detection, is what is wrong, so start it again from here
             self._off_track += 1
             if self._off_track >= config.TRACK_RESET_FRAMES:
                 self.history.clear()
-                verdict = _CONSISTENT
+                verdict = Verdict.CONSISTENT
             elif check == "reject":
                 res.status = "off_track"
                 self._record_timing(timings, "total", t0)
                 return res
-        if check == "reject" and verdict != _CONSISTENT:
+        if check == "reject" and verdict != Verdict.CONSISTENT:
             res.status = "stereo_mismatch"
             self._record_timing(timings, "total", t0)
             return res
-        res.X_left = out[0:3].copy()
-        res.X_world = out[3:6].copy() if self.rig.has_world else res.X_left.copy()
-        if check == "off" or verdict == _CONSISTENT:
+        # the point's arrays are its own (StereoPoint copies them out of the kernel's buffer)
+        res.X_left = point.X_left
+        res.X_world = point.X_world if point.X_world is not None else res.X_left.copy()
+        if check == "off" or verdict == Verdict.CONSISTENT:
             # only trusted frames steer the track ("prefer" still reports the others)
             self._off_track = 0
             self.history.append((frame, res.X_left))
         self._record_timing(timings, "total", t0)
         return res
 
-    def _solve(self, fits, e):
-        """Triangulate one pair of circles; returns (out[7], verdict) or None."""
+    def _solve(self, fits, e) -> tuple[StereoPoint, Verdict] | None:
+        """Triangulate one pair of circles; returns (point, verdict) or None."""
         ul = fits[0].x + e.left_offset[0]
         vl = fits[0].y + e.left_offset[1]
         ur = fits[1].x + e.right_offset[0]
         vr = fits[1].y + e.right_offset[1]
-        out = self._impl.triangulate(ul, vl, ur, vr)
-        X = out[0:3]
+        point = self._impl.triangulate(ul, vl, ur, vr)
+        X = point.X_left
         if not np.all(np.isfinite(X)) or X[2] <= self.ball_radius:
             return None
-        return out.copy(), self._consistent(out, fits[0].r, fits[1].r)
+        return point, self._consistent(point, fits[0].r, fits[1].r)
 
-    def _consistent(self, out, r_left: float, r_right: float) -> int:
-        """_CONSISTENT when the stereo residual is small, both radii are what a ball of the
+    def _consistent(self, point: StereoPoint, r_left: float, r_right: float) -> Verdict:
+        """CONSISTENT when the stereo residual is small, both radii are what a ball of the
         known size shows at that depth, and the position is near the track's prediction;
-        _OFF_TRACK when only the last fails; _INCONSISTENT otherwise."""
-        if out[6] > config.STEREO_MAX_RESIDUAL_PX:
-            return _INCONSISTENT
+        OFF_TRACK when only the last fails; INCONSISTENT otherwise."""
+        if point.residual > config.STEREO_MAX_RESIDUAL_PX:
+            return Verdict.INCONSISTENT
         calib = self.flight.calibration
-        Xl = out[0:3]
+        Xl = point.X_left
         Xr = calib.left_to_right(Xl)[0]
         for Xc, cam, r in ((Xl, calib.left, r_left), (Xr, calib.right, r_right)):
             if Xc[2] <= self.ball_radius:
-                return _INCONSISTENT
+                return Verdict.INCONSISTENT
             r_exp = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
             if abs(r - r_exp) > config.STEREO_RADIUS_TOL * r_exp + config.STEREO_RADIUS_PAD_PX:
-                return _INCONSISTENT
+                return Verdict.INCONSISTENT
         if self._pred is not None and self._pred[2] >= config.TRACK_MIN_POINTS:
             # a ball cannot jump: stay near where the track says it is (once the track rests
             # on enough frames that one bad early frame cannot steer it)
             X_pred, gap, _ = self._pred
             if np.linalg.norm(Xl - X_pred) > config.TRACK_MAX_JUMP_M * gap:
-                return _OFF_TRACK
-        return _CONSISTENT
+                return Verdict.OFF_TRACK
+        return Verdict.CONSISTENT
 
-    def _acquire(self, e):
+    def _acquire(self, frame: int, e):
         """The most consistent pair among each image's candidate circles, or None."""
-        cands = self._impl.candidates(config.ACQUIRE_CANDIDATES)
+        cands = self._impl.candidates(frame, config.ACQUIRE_CANDIDATES)
         if cands is None or len(cands[0]) == 0 or len(cands[1]) == 0:
             return None
         best = None
@@ -376,10 +435,10 @@ class FrameDetector:
                 fa = CircleFit(float(a[0]), float(a[1]), float(a[2]), float(a[3]))
                 fb = CircleFit(float(b[0]), float(b[1]), float(b[2]), float(b[3]))
                 sol = self._solve((fa, fb), e)
-                if sol is None or sol[1] != _CONSISTENT:
+                if sol is None or sol[1] != Verdict.CONSISTENT:
                     continue
                 # prefer well-supported pairs, then small residuals
-                cost = sol[0][6] - 0.02 * (a[3] + b[3])
+                cost = sol[0].residual - 0.02 * (a[3] + b[3])
                 if best is None or cost < best[0]:
                     best = (cost, (fa, fb), sol)
         return None if best is None else (best[1], best[2])
@@ -388,112 +447,3 @@ class FrameDetector:
     def _record_timing(timings, key, t0):
         if timings is not None:
             timings[key] = (time.perf_counter_ns() - t0) / 1e6
-
-
-# --- the flight ------------------------------------------------------------------------------
-
-
-def detect_flight(
-    flight: Flight | str | Path,
-    params: DetectParams | None = None,
-    progress: Callable[[int, int], None] | None = None,
-    keep_samples: int = 4,
-) -> DetectResult:
-    """Detect and localise the ball in every frame of a flight.
-
-    Parameters
-    ----------
-    flight : Flight or path
-    params : DetectParams, optional
-    progress : callable(done, total), optional
-    keep_samples : int
-        How many frames (spread over the flight) to keep images and edge maps of, for plots.
-
-    Returns
-    -------
-    DetectResult
-        ``tracks`` has one row per frame in the contract's columns; bad frames carry their
-        status and empty cells.
-    """
-    if not isinstance(flight, Flight):
-        flight = load_flight(flight)
-    params = resolve_params(flight, params or DetectParams(threshold_mode="default"))
-    backend = resolve_backend(params.backend)
-    det = FrameDetector(flight, params, backend)
-    frames = flight.frames
-    keep = set(frames[i] for i in np.linspace(0, len(frames) - 1, min(keep_samples, len(frames))).astype(int)) if frames else set()
-    results: list[FrameResult] = []
-    samples = {}
-    for i, fr in enumerate(frames):
-        e = flight.entries[fr]
-        t = fr / flight.fps
-        if e.status is not None:
-            results.append(FrameResult(frame=fr, t=t, status=e.status, message=e.message))
-        else:
-            try:
-                left, right = flight.load_pair(fr)
-            except InputError as exc:
-                status = "outside_background" if "outside" in exc.problem else "unreadable"
-                results.append(FrameResult(frame=fr, t=t, status=status, message=str(exc)))
-            else:
-                r = det.detect(fr, left, right)
-                results.append(r)
-                if fr in keep:
-                    samples[fr] = (left.copy(), right.copy(), *det._impl.last_edges())
-        if progress is not None:
-            progress(i + 1, len(frames))
-    tracks = tracks_frame(results)
-    summary = summarise(flight, results, tracks)
-    return DetectResult(
-        flight=flight.name, backend=backend, params=params, frames=results, tracks=tracks,
-        summary=summary, world=flight.calibration.T_world_left is not None, samples=samples,
-    )
-
-
-def tracks_frame(results: list[FrameResult]) -> pd.DataFrame:
-    """The contract's tracks.csv table: one row per frame, empty cells where unknown."""
-    nan = np.nan
-    rows = []
-    for r in results:
-        lu = r.uv_left if r.uv_left is not None else (nan, nan)
-        ru = r.uv_right if r.uv_right is not None else (nan, nan)
-        X = r.X_world if r.X_world is not None else (nan, nan, nan)
-        rows.append((
-            r.frame, r.t, r.status, lu[0], lu[1], r.left.r if r.left is not None and r.uv_left else nan,
-            ru[0], ru[1], r.right.r if r.right is not None and r.uv_right else nan, X[0], X[1], X[2],
-        ))
-    return pd.DataFrame(rows, columns=TRACK_COLUMNS)
-
-
-def summarise(flight: Flight, results: list[FrameResult], tracks: pd.DataFrame) -> DetectSummary:
-    ok = [r for r in results if r.ok]
-    failed: dict[str, int] = {}
-    for r in results:
-        if not r.ok:
-            failed[r.status] = failed.get(r.status, 0) + 1
-    s = DetectSummary(
-        frames=len(results), ok=len(ok), failed=failed,
-        median_residual_px=float(np.median([r.residual for r in ok])) if ok else float("nan"),
-        input_problems=[r.message or r.status for r in results if r.status in INPUT_STATUSES],
-    )
-    if flight.truth is not None and ok:
-        err = truth_errors(tracks, flight.truth)
-        if err.size:
-            s.error_median_mm = float(np.median(err) * 1000)
-            s.error_p95_mm = float(np.percentile(err, 95) * 1000)
-    if len(ok) >= 5:
-        try:
-            from throwcli.stages.smoothing import tracking_error
-        except ImportError:  # the smoothing stage is optional for detection
-            tracking_error = None
-        if tracking_error is not None:
-            good = tracks[tracks.status == "ok"]
-            s.tracking_error_mm = float(tracking_error(good.t.to_numpy(), good[["x", "y", "z"]].to_numpy()) * 1000)
-    return s
-
-
-def truth_errors(tracks: pd.DataFrame, truth: pd.DataFrame) -> np.ndarray:
-    """Euclidean 3D errors (metres) of ok frames against truth.csv, matched by frame."""
-    m = tracks[tracks.status == "ok"].merge(truth[["frame", "x", "y", "z"]], on="frame", suffixes=("", "_true"))
-    d = m[["x", "y", "z"]].to_numpy() - m[["x_true", "y_true", "z_true"]].to_numpy()
-    return np.linalg.norm(d, axis=1)

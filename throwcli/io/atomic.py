@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from contextlib import contextmanager
@@ -40,3 +41,19 @@ def write_text(text: str, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return path
+
+
+def write_json(obj: dict, path: str | Path) -> Path:
+    """Write ``obj`` as indented JSON atomically (values JSON cannot hold are written as ``str``).
+
+    Parameters
+    ----------
+    obj : dict
+    path : path-like
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    return write_text(json.dumps(obj, indent=2, default=str) + "\n", path)

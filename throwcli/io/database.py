@@ -8,7 +8,9 @@ The database is held as the thesis's 3-D array (Figure 55): ``positions[trajecto
 coordinate]``, NaN-padded to the longest trajectory, with each trajectory's length beside it.
 
 Row numbers in error messages are file **line** numbers (the header is line 1, the first data
-row line 2), so that ``sed -n Np`` or an editor's "go to line" finds the row.
+row line 2), so that ``sed -n Np`` or an editor's "go to line" finds the row. The file is read
+by the project's one strict CSV reader (:func:`throwcli.io.table.read_numeric_csv`); the cells
+are judged here, where a message can name the trajectory as well as the line.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ import numpy as np
 import pandas as pd
 
 from throwcli import config
-from throwcli.errors import InputError, UsageError
+from throwcli.errors import InputError, ParameterError
+from throwcli.io.table import read_numeric_csv
 
 REQUIRED = ("trajectory", "index", "x", "y", "z")
 
@@ -55,14 +58,15 @@ class ReferenceDB:
         self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
         self.lengths = np.ascontiguousarray(self.lengths, dtype=np.int64)
         if self.positions.ndim != 3 or self.positions.shape[2] != 3:
-            raise ValueError("positions must have shape (T, Lmax, 3)")
+            raise ParameterError("positions", f"must have shape (T, Lmax, 3); got {self.positions.shape}")
         if self.lengths.shape != (self.positions.shape[0],):
-            raise ValueError("lengths must have shape (T,)")
+            raise ParameterError("lengths", f"must have shape (T,) = ({self.positions.shape[0]},); got {self.lengths.shape}")
         if len(self.ids) != self.positions.shape[0]:
-            raise ValueError("one id per trajectory")
+            raise ParameterError("ids", f"needs one id per trajectory ({self.positions.shape[0]}); got {len(self.ids)}")
 
     @property
     def n_trajectories(self) -> int:
+        """The number of trajectories T."""
         return int(self.positions.shape[0])
 
     def __len__(self) -> int:
@@ -94,15 +98,29 @@ class ReferenceDB:
 
 
 def database_from_arrays(trajectories, ids=None, fps: float | None = None) -> ReferenceDB:
-    """Build a :class:`ReferenceDB` from a sequence of ``(L_i, 3)`` arrays (L_i >= 2, finite)."""
+    """Build a :class:`ReferenceDB` from a sequence of ``(L_i, 3)`` arrays (L_i >= 2, finite).
+
+    Parameters
+    ----------
+    trajectories : sequence of array_like (L_i, 3)
+    ids : sequence, optional
+        One id per trajectory (default ``"0", "1", ...``); kept as strings.
+    fps : float, optional
+        The rate the trajectories are sampled at.
+
+    Raises
+    ------
+    ParameterError
+        (``trajectories``) none given, or one of the wrong shape or with non-finite positions.
+    """
     trajs = [np.asarray(a, dtype=np.float64) for a in trajectories]
     if not trajs:
-        raise UsageError("a reference database needs at least one trajectory")
+        raise ParameterError("trajectories", "must hold at least one trajectory for a reference database")
     for i, a in enumerate(trajs):
         if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 2:
-            raise ValueError(f"trajectory {i}: expected shape (L >= 2, 3), got {a.shape}")
+            raise ParameterError("trajectories", f"[{i}] must have shape (L >= 2, 3); got {a.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"trajectory {i}: non-finite positions")
+            raise ParameterError("trajectories", f"[{i}] has non-finite positions")
     lengths = np.array([a.shape[0] for a in trajs], dtype=np.int64)
     pos = np.full((len(trajs), int(lengths.max()), 3), np.nan)
     for i, a in enumerate(trajs):
@@ -166,7 +184,8 @@ def load_database(path: str | Path, fps: float | None = None, resample: str | No
         the grid ``t0 + (index - index0) / fps`` (within 1e-3 frames), that trajectory is
         resampled onto the flight's grid (see :func:`resample_trajectory`).
     resample : {'linear', 'cubic'}, optional
-        Interpolation for resampling (default :data:`throwcli.config.DB_RESAMPLE`).
+        Interpolation for resampling (:data:`throwcli.config.DB_RESAMPLES`; default
+        :data:`throwcli.config.DB_RESAMPLE`).
 
     Returns
     -------
@@ -175,6 +194,8 @@ def load_database(path: str | Path, fps: float | None = None, resample: str | No
 
     Raises
     ------
+    ParameterError
+        ``resample`` not one of :data:`throwcli.config.DB_RESAMPLES`.
     InputError
         (exit 3) naming the file, the trajectory and the file line: missing columns, empty,
         non-numeric or non-finite cells, duplicate (trajectory, index), gaps in index,
@@ -182,21 +203,18 @@ def load_database(path: str | Path, fps: float | None = None, resample: str | No
     """
     path = Path(path)
     resample = (resample or config.DB_RESAMPLE).lower()
-    if resample not in ("linear", "cubic"):
-        raise UsageError(f"--resample must be linear or cubic; got '{resample}'")
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    try:
-        df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
-    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
-        raise InputError(path, f"not a readable CSV ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
-    df.columns = [str(c).strip().lower() for c in df.columns]
+    if resample not in config.DB_RESAMPLES:
+        raise ParameterError("resample", f"must be one of {', '.join(config.DB_RESAMPLES)}; got '{resample}'")
+    # the reader checks the file and the header; the cells are judged below, by trajectory
+    df = read_numeric_csv(path, required=[])
+    # the file lines leave the table's attrs: pandas compares attrs in later operations
+    lines = np.asarray(df.attrs.pop("lines"), dtype=np.int64)
+    df.columns = [str(c).lower() for c in df.columns]
     missing = [c for c in REQUIRED if c not in df.columns]
     if missing:
         raise InputError(path, f"missing column(s) {', '.join(missing)} (need {','.join(REQUIRED)}[,t])", where="line 1")
     if len(df) == 0:
         raise InputError(path, "no data rows")
-    lines = np.arange(len(df), dtype=np.int64) + 2
     traj = df["trajectory"].astype(str).str.strip()
     empty = (traj == "").to_numpy()
     if empty.any():

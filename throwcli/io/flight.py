@@ -9,20 +9,20 @@ and the command reports each one as one line and exits 3 at the end.
 
 from __future__ import annotations
 
-import csv
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from throwcli import config
 from throwcli.camera import StereoCalibration
 from throwcli.errors import InputError
 from throwcli.io.calibration import load_calibration
 from throwcli.io.images import load_grey_bmp
+from throwcli.io.table import read_rows
+from throwcli.io.tracks import Truth, load_truth
 
 CAMERAS = ("left", "right")
 
@@ -74,7 +74,7 @@ class Flight:
     entries: dict[int, FrameEntry]
     background_left: np.ndarray | None = None
     background_right: np.ndarray | None = None
-    truth: pd.DataFrame | None = None
+    truth: Truth | None = None
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -214,72 +214,47 @@ def _frame_number(p: Path) -> int | None:
     return int(stem) if stem.isdigit() else None
 
 
-def _read_offsets(path: Path, entries: dict[int, FrameEntry], warnings: list[str]) -> None:
+def _read_offsets(path: Path, entries: dict[int, FrameEntry]) -> None:
     if not path.is_file():
         raise InputError(path, "offsets.csv not found (a flight folder needs one)")
-    with path.open(newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise InputError(path, "empty file (expected header frame,camera,x_offset,y_offset)") from None
-        need = ["frame", "camera", "x_offset", "y_offset"]
-        missing = [c for c in need if c not in header]
-        if missing:
-            raise InputError(path, f"missing column(s) {', '.join(missing)}", "line 1")
-        idx = {c: header.index(c) for c in need}
-        seen: dict[tuple[int, str], int] = {}
-        for line_no, row in enumerate(reader, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            where = f"line {line_no}"
-            cells = {c: (row[i].strip() if i < len(row) else "") for c, i in idx.items()}
-            f_raw = cells["frame"]
-            if not f_raw.lstrip("-").isdigit():
-                raise InputError(path, f"frame {f_raw!r} is not an integer", where)
-            frame = int(f_raw)
-            e = entries.setdefault(frame, FrameEntry(frame))
-            cam = cells["camera"].lower()
-            if cam not in CAMERAS:
-                e.fail("bad_offsets", f"{path}: {where}: camera {cells['camera']!r} is not left or right")
-                continue
-            key = (frame, cam)
-            if key in seen:
-                e.fail("duplicate_offsets", f"{path}: {where}: duplicate offsets for frame {frame} {cam} (first on line {seen[key]})")
-                continue
-            seen[key] = line_no
-            vals = []
-            for c in ("x_offset", "y_offset"):
-                raw = cells[c]
-                if raw == "":
-                    e.fail("bad_offsets", f"{path}: {where}: empty {c} for frame {frame} {cam}")
-                    break
-                try:
-                    v = float(raw)
-                except ValueError:
-                    e.fail("bad_offsets", f"{path}: {where}: {c} {raw!r} is not a number (frame {frame} {cam})")
-                    break
-                if not math.isfinite(v) or v != int(v):
-                    e.fail("bad_offsets", f"{path}: {where}: {c} {raw!r} is not a finite integer (frame {frame} {cam})")
-                    break
-                vals.append(int(v))
+    seen: dict[tuple[int, str], int] = {}
+    for line_no, cells in read_rows(path, ["frame", "camera", "x_offset", "y_offset"]):
+        # one row's problems fail its frame, not the flight
+        where = f"line {line_no}"
+        f_raw = cells["frame"]
+        if not f_raw.lstrip("-").isdigit():
+            raise InputError(path, f"frame {f_raw!r} is not an integer", where)
+        frame = int(f_raw)
+        e = entries.setdefault(frame, FrameEntry(frame))
+        cam = cells["camera"].lower()
+        if cam not in CAMERAS:
+            e.fail("bad_offsets", f"{path}: {where}: camera {cells['camera']!r} is not left or right")
+            continue
+        key = (frame, cam)
+        if key in seen:
+            e.fail("duplicate_offsets", f"{path}: {where}: duplicate offsets for frame {frame} {cam} (first on line {seen[key]})")
+            continue
+        seen[key] = line_no
+        vals = []
+        for c in ("x_offset", "y_offset"):
+            raw = cells[c]
+            if raw == "":
+                e.fail("bad_offsets", f"{path}: {where}: empty {c} for frame {frame} {cam}")
+                break
+            try:
+                v = float(raw)
+            except ValueError:
+                e.fail("bad_offsets", f"{path}: {where}: {c} {raw!r} is not a number (frame {frame} {cam})")
+                break
+            if not math.isfinite(v) or v != int(v):
+                e.fail("bad_offsets", f"{path}: {where}: {c} {raw!r} is not a finite integer (frame {frame} {cam})")
+                break
+            vals.append(int(v))
+        else:
+            if cam == "left":
+                e.left_offset = (vals[0], vals[1])
             else:
-                if cam == "left":
-                    e.left_offset = (vals[0], vals[1])
-                else:
-                    e.right_offset = (vals[0], vals[1])
-
-
-def _read_truth(path: Path) -> pd.DataFrame:
-    from throwcli.io.table import read_numeric_csv
-
-    return read_numeric_csv(
-        path,
-        required=["frame", "t", "x", "y", "z"],
-        optional=["left_u", "left_v", "right_u", "right_v", "left_r", "right_r"],
-        integer=["frame"],
-        unique="frame",
-    )
+                e.right_offset = (vals[0], vals[1])
 
 
 def load_flight(folder: str | Path) -> Flight:
@@ -314,7 +289,7 @@ def load_flight(folder: str | Path) -> Flight:
                 e.fail("duplicate_frame", f"{p}: frame {n} has two {cam} images ({getattr(e, attr).name} and {p.name})")
                 continue
             setattr(e, attr, p)
-    _read_offsets(folder / "offsets.csv", entries, warnings)
+    _read_offsets(folder / "offsets.csv", entries)
     if settings.frames is not None:
         for n in range(settings.frames):
             entries.setdefault(n, FrameEntry(n))
@@ -336,7 +311,7 @@ def load_flight(folder: str | Path) -> Flight:
     if len(backgrounds) == 1:
         warnings.append(f"{folder}: only one background image; background subtraction is off")
     truth_path = folder / "truth.csv"
-    truth = _read_truth(truth_path) if truth_path.exists() else None
+    truth = load_truth(truth_path) if truth_path.exists() else None
     return Flight(
         path=folder,
         settings=settings,

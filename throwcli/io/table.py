@@ -1,8 +1,16 @@
-"""Strict numeric CSV reading: every bad cell is reported by file, line and column."""
+"""Strict CSV reading: every bad cell is reported by file, line and column.
+
+Two readers share the header checks and the messages: :func:`read_numeric_csv` for tables
+whose every checked cell must be a number (one bad cell is a bad file), and
+:func:`read_rows` for tables judged row by row (a bad ``offsets.csv`` row fails its frame,
+not the flight).
+"""
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import pandas as pd
@@ -77,7 +85,8 @@ def read_numeric_csv(
         if dup.any():
             i = int(np.flatnonzero(dup)[0])
             raise InputError(path, f"duplicate {unique} {out[unique].iloc[i]}", f"line {lines[i]}")
-    out.attrs["lines"] = lines
+    # a tuple, not an array: pandas compares attrs when it combines frames
+    out.attrs["lines"] = tuple(int(v) for v in lines)
     return out
 
 
@@ -92,3 +101,37 @@ def _data_line_numbers(path: Path, n: int) -> np.ndarray:
     if arr.size < n:  # quoted multi-line cells: fall back to row order
         arr = np.arange(2, n + 2)
     return arr
+
+
+def read_rows(path: str | Path, required: list[str]) -> Iterator[tuple[int, dict[str, str]]]:
+    """The rows of a CSV as stripped strings of the ``required`` columns, with file lines.
+
+    Blank lines are skipped; a row shorter than the header reads as empty cells. The file's
+    problems (empty, undecodable, missing columns) raise :class:`InputError` before the
+    first row is returned; judging the cells is the caller's job.
+
+    Yields
+    ------
+    (line, cells) : (int, dict)
+        ``line`` is the 1-based file line (the header is line 1).
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            try:
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise InputError(path, f"empty file (expected header {','.join(required)})") from None
+            missing = [c for c in required if c not in header]
+            if missing:
+                raise InputError(path, f"missing column(s) {', '.join(missing)}", "line 1")
+            idx = {c: header.index(c) for c in required}
+            for line_no, row in enumerate(reader, start=2):
+                if not row or all(not c.strip() for c in row):
+                    continue
+                yield line_no, {c: (row[i].strip() if i < len(row) else "") for c, i in idx.items()}
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"not a readable CSV (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
+    except csv.Error as exc:
+        raise InputError(path, f"not a readable CSV ({exc})") from None

@@ -7,18 +7,26 @@ failed frame keeps its slot and the alignment (thesis 3.9) stays right.
 
 Times: ``t[i] = t0 + (frame[i] - frame0) / fps``, ``t0`` the time of the first frame with a
 position (the file's own ``t`` there). Line numbers in errors are file lines (header = 1).
+
+Files are read by the project's one strict CSV reader, :func:`throwcli.io.table.read_numeric_csv`
+(ground truth entirely; a track's cells are judged here, since a track may also come as the
+detector's table, and an empty position cell is a frame without a position).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from throwcli import config
-from throwcli.errors import InputError, UsageError
+from throwcli.errors import InputError, ParameterError
+from throwcli.io.table import read_numeric_csv
+
+#: Optional columns of ``truth.csv`` besides the position (checked as numbers when present).
+TRUTH_OPTIONAL = ("t", "left_u", "left_v", "right_u", "right_v", "left_r", "right_r")
 
 
 @dataclass
@@ -45,24 +53,14 @@ class Observation:
 
     @property
     def valid(self) -> np.ndarray:
+        """Which frames have a position, (N,) bool."""
         return np.all(np.isfinite(self.positions), axis=1)
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
 
 
-def _read(path: Path) -> pd.DataFrame:
-    if not path.is_file():
-        raise InputError(path, "no such file")
-    try:
-        df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
-    except (pd.errors.ParserError, UnicodeDecodeError, pd.errors.EmptyDataError) as exc:
-        raise InputError(path, f"not a readable CSV ({type(exc).__name__})") from None
-    df.columns = [str(c).strip().lower() for c in df.columns]
-    return df
-
-
-def _column(df: pd.DataFrame, col: str, path: Path, allow_empty: bool) -> np.ndarray:
+def _column(df: pd.DataFrame, col: str, path: Path, allow_empty: bool, lines: np.ndarray) -> np.ndarray:
     raw = df[col].astype(str).str.strip()
     vals = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=np.float64, copy=True)
     empty = (raw == "").to_numpy()
@@ -71,14 +69,30 @@ def _column(df: pd.DataFrame, col: str, path: Path, allow_empty: bool) -> np.nda
         i = int(np.flatnonzero(bad)[0])
         cell = raw.iloc[i]
         what = f"{col} is empty" if cell == "" else f"{col} is not a finite number: '{cell}'"
-        raise InputError(path, what, where=f"line {i + 2}")
+        raise InputError(path, what, where=f"line {lines[i]}")
     vals[empty] = np.nan
     return vals
 
 
 def observation_from_frame(df: pd.DataFrame, source: str | Path | None = None, fps: float | None = None) -> Observation:
-    """Build an :class:`Observation` from a tracks/positions table (see :func:`load_observation`)."""
-    path = Path(source) if source is not None else Path("<table>")
+    """Build an :class:`Observation` from a tracks/positions table (see :func:`load_observation`).
+
+    Parameters
+    ----------
+    df : DataFrame
+        Columns ``x, y, z`` and ``t`` or ``frame`` (any case), optional ``status``; cells as
+        strings or numbers (NaN or an empty cell: no position).
+    source : path-like, optional
+        Named in error messages (and kept on the observation).
+    fps : float, optional
+        As :func:`load_observation`.
+    """
+    return _observation(df, Path(source) if source is not None else None, fps, np.arange(len(df)) + 2)
+
+
+def _observation(df: pd.DataFrame, source: Path | None, fps: float | None, lines: np.ndarray) -> Observation:
+    """:func:`observation_from_frame` with the file line of every row (for messages)."""
+    path = source if source is not None else Path("<table>")
     df = df.copy()
     df.columns = [str(c).strip().lower() for c in df.columns]
     # a table from the pipeline holds NaN floats where a value is unknown: empty cells
@@ -89,15 +103,14 @@ def observation_from_frame(df: pd.DataFrame, source: str | Path | None = None, f
         raise InputError(path, f"missing column(s) {', '.join(missing)} (need t,x,y,z or frame,x,y,z)", where="line 1")
     if len(df) == 0:
         raise InputError(path, "no data rows")
-    lines = np.arange(len(df)) + 2
-    xyz = np.column_stack([_column(df, c, path, allow_empty=True) for c in ("x", "y", "z")])
+    xyz = np.column_stack([_column(df, c, path, allow_empty=True, lines=lines) for c in ("x", "y", "z")])
     ok = np.all(np.isfinite(xyz), axis=1)
     if "status" in df.columns:
         ok &= (df["status"].str.strip().str.lower() == "ok").to_numpy()
     has_t = "t" in df.columns
-    t = _column(df, "t", path, allow_empty="frame" in df.columns) if has_t else np.full(len(df), np.nan)
+    t = _column(df, "t", path, allow_empty="frame" in df.columns, lines=lines) if has_t else np.full(len(df), np.nan)
     if "frame" in df.columns:
-        fr = _column(df, "frame", path, allow_empty=False)
+        fr = _column(df, "frame", path, allow_empty=False, lines=lines)
         if np.any(fr != np.round(fr)):
             i = int(np.flatnonzero(fr != np.round(fr))[0])
             raise InputError(path, f"frame is not an integer: '{df['frame'].iloc[i]}'", where=f"line {lines[i]}")
@@ -119,7 +132,7 @@ def observation_from_frame(df: pd.DataFrame, source: str | Path | None = None, f
         if fps is None or not np.isfinite(fps) or fps <= 0:
             fps = config.DEFAULT_FPS
     if fps <= 0 or not np.isfinite(fps):
-        raise UsageError(f"--fps must be positive; got {fps}")
+        raise ParameterError("fps", f"must be positive; got {fps}")
     if frames is None:
         frames = np.round(t * fps).astype(np.int64)
     order = np.argsort(frames, kind="stable")
@@ -145,7 +158,7 @@ def observation_from_frame(df: pd.DataFrame, source: str | Path | None = None, f
     pos[vf - f0] = xyz[ok]
     first = np.flatnonzero(ok & (frames == f0))[0]
     t0 = t[first] if np.isfinite(t[first]) else f0 / fps
-    return Observation(grid, t0 + (grid - f0) / fps, pos, float(fps), Path(source) if source is not None else None)
+    return Observation(grid, t0 + (grid - f0) / fps, pos, float(fps), source)
 
 
 def load_observation(path: str | Path, fps: float | None = None) -> Observation:
@@ -158,28 +171,63 @@ def load_observation(path: str | Path, fps: float | None = None) -> Observation:
     position; text that is not a number, duplicate frames or a decreasing t are an InputError.
     """
     path = Path(path)
-    return observation_from_frame(_read(path), path, fps)
+    # the reader checks the file and the header; the cells are judged as a track's
+    df = read_numeric_csv(path, required=[])
+    # the file lines leave the table's attrs: pandas compares attrs in later operations
+    lines = np.asarray(df.attrs.pop("lines"), dtype=np.int64)
+    df.columns = [str(c).lower() for c in df.columns]
+    return _observation(df, path, fps, lines)
 
 
 @dataclass
 class Truth:
-    """Ground-truth positions: frames (N,), t (N,), positions (N, 3)."""
+    """Ground truth of a flight, in increasing frame.
+
+    Attributes
+    ----------
+    frames : ndarray (N,), int64
+    t : ndarray (N,)
+        Seconds (NaN when the file has no ``t``).
+    positions : ndarray (N, 3)
+        The true ball centre, world metres.
+    source : Path or None
+    table : DataFrame or None
+        The checked table in the same order (``frame`` as int64, the numeric columns as
+        float64, any others as strings), for callers that join on ``frame`` or read the
+        optional pixel columns.
+    """
 
     frames: np.ndarray
     t: np.ndarray
     positions: np.ndarray
     source: Path | None = None
+    table: pd.DataFrame | None = field(default=None, repr=False)
+
+    def lookup(self, frames) -> np.ndarray:
+        """True positions at ``frames`` (any order): (n, 3), NaN where truth has no such frame."""
+        frames = np.asarray(frames, dtype=np.int64).ravel()
+        out = np.full((frames.size, 3), np.nan)
+        if self.frames.size and frames.size:
+            i = np.clip(np.searchsorted(self.frames, frames), 0, self.frames.size - 1)
+            hit = self.frames[i] == frames
+            out[hit] = self.positions[i[hit]]
+        return out
 
 
 def load_truth(path: str | Path) -> Truth:
-    """Read ``truth.csv`` (``frame,t,x,y,z[,...]``; ``t`` optional)."""
+    """Read a ``truth.csv``: ``frame,x,y,z`` and optionally ``t`` and the pixel columns
+    (:data:`TRUTH_OPTIONAL`).
+
+    Raises
+    ------
+    InputError
+        (exit 3) by file, line and column: a missing column, an empty, non-numeric or
+        non-finite cell, a frame that is not an integer or appears twice.
+    """
     path = Path(path)
-    df = _read(path)
-    missing = [c for c in ("frame", "x", "y", "z") if c not in df.columns]
-    if missing:
-        raise InputError(path, f"missing column(s) {', '.join(missing)}", where="line 1")
-    fr = _column(df, "frame", path, allow_empty=False)
-    xyz = np.column_stack([_column(df, c, path, allow_empty=False) for c in ("x", "y", "z")])
-    t = _column(df, "t", path, allow_empty=False) if "t" in df.columns else np.full(len(df), np.nan)
-    order = np.argsort(fr, kind="stable")
-    return Truth(fr[order].astype(np.int64), t[order], xyz[order], path)
+    df = read_numeric_csv(path, required=["frame", "x", "y", "z"], optional=list(TRUTH_OPTIONAL), integer=["frame"], unique="frame")
+    df.attrs.pop("lines", None)  # line numbers serve the messages above only
+    order = np.argsort(df["frame"].to_numpy(), kind="stable")
+    df = df.iloc[order].reset_index(drop=True)
+    t = df["t"].to_numpy(dtype=np.float64) if "t" in df.columns else np.full(len(df), np.nan)
+    return Truth(df["frame"].to_numpy(dtype=np.int64), t, df[["x", "y", "z"]].to_numpy(dtype=np.float64), path, df)

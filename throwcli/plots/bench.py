@@ -4,7 +4,10 @@
   (figures 61, 62, 65-68, 75), one colour per backend or variant;
 * :func:`plot_stage_bars`: average and maximum per stage, by backend (figure 76);
 * :func:`plot_sweep`: min / average / max against a swept parameter (figures 71, 72);
-* :func:`plot_worst_case`: bars of the worst-case measurements (figure 74).
+* :func:`plot_variants_per_frame`, :func:`plot_ratio_per_frame`: the variants sweep frame by
+  frame (figures 62, 63, 65-68);
+* :func:`plot_worst_case`: bars of the worst-case measurements (figure 74);
+* :func:`write_bench_plots`: all of them for one bench folder.
 
 All functions take DataFrames from :mod:`throwcli.bench` and write through
 :func:`throwcli.io.atomic.atomic_path`.
@@ -171,3 +174,64 @@ def plot_worst_case(df: pd.DataFrame, path: Path) -> Path | None:
     ax.grid(alpha=0.3, axis="y")
     ax.legend()
     return _save(fig, path)
+
+
+#: Per-frame figures of the latency run: stage -> title.
+PER_FRAME_TITLES = {
+    "total": "figure 75: whole procedure per stereo frame (detection + prediction)",
+    "detect": "detection per stereo frame",
+    "background": "figure 61: background subtraction (both images)",
+    "edges": "background subtraction + Canny (both images)",
+    "canny": "figure 62: Canny after background subtraction (both images)",
+    "canny_raw": "figure 62: Canny without background subtraction (both images)",
+    "circles": "figures 66-68: circle detection (both images)",
+    "predict": "k-NN match + prediction per frame",
+}
+#: Sweeps against a swept value: sweep -> (x label, title).
+SWEEP_TITLES = {
+    "db_size": ("reference trajectories", "figure 71: prediction time vs database size (P_or = 0)"),
+    "out_of_range": ("out-of-range positions allowed (%)", "figure 72: prediction time vs P_or"),
+}
+#: Groups of the variants sweep, frame by frame: group -> title.
+VARIANT_TITLES = {
+    "background": "figure 62: fused background subtraction + Canny, with / without background",
+    "hough_draw": "figure 65: Hough, Pythagoras vs trigonometry",
+    "ransac_draw": "figure 66: RANSAC, Pythagoras vs trigonometry",
+    "hough_strategy": "figure 67: Hough voting strategies",
+    "hough_background": "figure 68: Hough after / without background subtraction",
+    "ransac_background": "RANSAC after / without background subtraction",
+    "detector": "Hough vs RANSAC",
+    "predict_mode": "prediction: positions vs deltas",
+}
+
+
+def write_bench_plots(out_dir: Path, timings: pd.DataFrame, summary: pd.DataFrame, sweeps: pd.DataFrame | None = None) -> list[Path]:
+    """Every figure of one bench folder: ``frames_<stage>.png``, ``stages_by_backend.png`` and,
+    with sweeps, ``sweep_<name>.png``, ``variants_<group>.png``, ``variants_background_ratio.png``
+    and ``worst_case.png``.
+
+    Parameters
+    ----------
+    out_dir : Path
+    timings, summary : DataFrame
+        ``timings.csv`` and ``summary.csv`` of the run.
+    sweeps : DataFrame, optional
+        ``sweeps.csv`` of the run.
+
+    Returns
+    -------
+    list of Path
+        The figures written (a figure without data is left out).
+    """
+    out_dir = Path(out_dir)
+    made = [plot_per_frame(timings, stage, out_dir / f"frames_{stage}.png", title) for stage, title in PER_FRAME_TITLES.items()]
+    made.append(plot_stage_bars(summary, out_dir / "stages_by_backend.png"))
+    if sweeps is not None:
+        for name, (xl, title) in SWEEP_TITLES.items():
+            made.append(plot_sweep(sweeps[sweeps.sweep == name], out_dir / f"sweep_{name}.png", xl, title))
+        for grp, title in VARIANT_TITLES.items():
+            made.append(plot_variants_per_frame(sweeps, grp, out_dir / f"variants_{grp}.png", title))
+        made.append(plot_ratio_per_frame(sweeps, "background", "with", "without", out_dir / "variants_background_ratio.png",
+                                         "figure 63: (background subtraction + Canny) / Canny without background"))
+        made.append(plot_worst_case(sweeps, out_dir / "worst_case.png"))
+    return [p for p in made if p]

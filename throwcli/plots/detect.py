@@ -38,7 +38,8 @@ def _plot_track(result, flight, path: Path) -> Path:
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.plot(ok.x, ok.y, ok.z, "o", ms=3, label=f"detected ({len(ok)} frames)")
     if flight.truth is not None:
-        ax.plot(flight.truth.x, flight.truth.y, flight.truth.z, "-", lw=1, color="k", label="truth")
+        tp = flight.truth.positions
+        ax.plot(tp[:, 0], tp[:, 1], tp[:, 2], "-", lw=1, color="k", label="truth")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
@@ -46,9 +47,9 @@ def _plot_track(result, flight, path: Path) -> Path:
     ax.legend(loc="upper left", fontsize=8)
     ax2 = fig.add_subplot(1, 2, 2)
     if flight.truth is not None and len(ok):
-        m = ok.merge(flight.truth[["frame", "x", "y", "z"]], on="frame", suffixes=("", "_t"))
-        err = np.linalg.norm(m[["x", "y", "z"]].to_numpy() - m[["x_t", "y_t", "z_t"]].to_numpy(), axis=1) * 1000
-        ax2.plot(m.frame, err, ".-")
+        err = np.linalg.norm(ok[["x", "y", "z"]].to_numpy() - flight.truth.lookup(ok.frame.to_numpy()), axis=1) * 1000
+        found = np.isfinite(err)
+        ax2.plot(ok.frame.to_numpy()[found], err[found], ".-")
         ax2.set_ylabel("3D error vs truth [mm]")
     else:
         ax2.plot(ok.frame, ok.z, ".-")
@@ -72,7 +73,7 @@ def _plot_frame(res, flight, left, right, el, er, path: Path) -> Path:
                 ax.add_patch(plt.Circle((fit.x, fit.y), fit.r, fill=False, color="r", lw=1))
                 ax.plot(fit.x, fit.y, "r+", ms=8)
             if flight.truth is not None:
-                t = flight.truth[flight.truth.frame == res.frame]
+                t = flight.truth.table[flight.truth.table.frame == res.frame]
                 if len(t) and f"{side}_u" in t:
                     ax.plot(t[f"{side}_u"].iloc[0] - off[0], t[f"{side}_v"].iloc[0] - off[1], "gx", ms=8)
             ax.set_title(f"frame {res.frame} {side} {title}", fontsize=9)

@@ -23,8 +23,10 @@ answered queries / applicable queries (an answer is a finite predicted position)
 
 Methods: k-NN (positions and deltas, k = 1, 3, 5, unweighted and weighted, P_or 0 and 20),
 named ``knn-<mode>-k<k>-<u|w>-or<P>``; deltas with weights fitted to the observed window
-(``knn-deltas-k<k>-fit-or20``, k = 5, 8, 12, see :func:`throwcli.predict.fit_weights`); and the baselines ``poly2``, ``drag``, ``kalman``
-(:mod:`throwcli.predict.baselines`).
+(``knn-deltas-k<k>-fit-or20``, k = 5, 8, 12, see :func:`throwcli.predict.weights.fit_weights`);
+and the baselines ``poly2``, ``drag``, ``kalman`` (:mod:`throwcli.predict.baselines`).
+Each query keeps one :class:`~throwcli.predict.predictor.Predictor` per k-NN method (its own
+exclusion) for all its counts n.
 """
 
 from __future__ import annotations
@@ -37,10 +39,15 @@ import numpy as np
 import pandas as pd
 
 from throwcli import config
-from throwcli.predict.baselines import BASELINES, baseline_predict
+from throwcli.errors import InputError
 from throwcli.io.atomic import write_csv
 from throwcli.io.database import ReferenceDB, load_database
-from throwcli.predict.predictor import PredictParams, catch_zone_entry, interpolate_path, knn_predict
+from throwcli.io.flight import load_settings
+from throwcli.io.tracks import load_observation, load_truth
+from throwcli.predict.baselines import BASELINES, baseline_predict
+from throwcli.predict.catchzone import catch_zone_entry, interpolate_path
+from throwcli.predict.predictor import Predictor
+from throwcli.config import PredictParams
 
 
 @dataclass(frozen=True)
@@ -53,6 +60,7 @@ class Method:
 
 
 def default_methods() -> dict[str, Method]:
+    """The evaluated methods by name (see the module docstring)."""
     out: dict[str, Method] = {}
     for mode in ("positions", "deltas"):
         for k in (1, 3, 5):
@@ -84,6 +92,8 @@ class Query:
 
 @dataclass
 class EvaluationResult:
+    """What :func:`run_evaluation` wrote (``table``: evaluation.csv, ``raw``: per query)."""
+
     table: pd.DataFrame
     raw: pd.DataFrame
     n_loo: int
@@ -91,8 +101,39 @@ class EvaluationResult:
     elapsed_s: float
 
 
-def predict_with(method: Method, q: Query, n: int, db: ReferenceDB, centre, radius) -> tuple[float, float]:
-    """(end error, intercept error) for one method on the first n frames of a query."""
+def query_predictors(q: Query, methods: dict[str, Method], db: ReferenceDB) -> dict[str, Predictor | None]:
+    """One :class:`Predictor` per k-NN method for a query (with its exclusion), kept for all
+    its counts n; None where k exceeds the trajectories left (no answer)."""
+    out: dict[str, Predictor | None] = {}
+    for m in methods.values():
+        if m.kind != "knn":
+            continue
+        if m.params.k > db.n_trajectories - (1 if q.exclude is not None else 0):
+            out[m.name] = None
+        else:
+            out[m.name] = Predictor(db, q.fps, m.params, exclude=q.exclude, max_observed=len(q.truth))
+    return out
+
+
+def predict_with(method: Method, q: Query, n: int, predictor: Predictor | None, centre, radius) -> tuple[float, float]:
+    """(end error, intercept error) for one method on the first n frames of a query.
+
+    Parameters
+    ----------
+    method : Method
+    q : Query
+    n : int
+    predictor : Predictor or None
+        For a k-NN method, the query's :class:`Predictor` (from :func:`query_predictors`;
+        None: no answer); unused for a baseline.
+    centre, radius
+        The catch zone.
+
+    Returns
+    -------
+    (float, float)
+        NaN where the method gives no answer or the metric does not apply.
+    """
     N = len(q.truth)
     fps = q.fps
     obs = q.observed[:n]
@@ -104,10 +145,9 @@ def predict_with(method: Method, q: Query, n: int, db: ReferenceDB, centre, radi
     entry = catch_zone_entry(grid_t, q.truth, centre, radius)
     try:
         if method.kind == "knn":
-            params = method.params
-            if params.k > db.n_trajectories - (1 if q.exclude is not None else 0):
+            if predictor is None:
                 return np.nan, np.nan
-            idx, pos, _, _ = knn_predict(obs, db, fps, params, end_index=N - 1, exclude=q.exclude)
+            idx, pos, _, _ = predictor.query(obs, end_index=N - 1)
         else:
             idx = np.arange(n, N, dtype=np.int64)
             ti = np.flatnonzero(valid)
@@ -125,18 +165,11 @@ def predict_with(method: Method, q: Query, n: int, db: ReferenceDB, centre, radi
     return end, icpt
 
 
-def _flight_queries(folder: Path, fps_default: float | None) -> tuple[list[Query], float]:
-    import tomllib
-
-    from throwcli.errors import InputError
-    from throwcli.io.tracks import load_observation, load_truth
-
+def _flight_queries(folder: Path) -> tuple[list[Query], float]:
+    """The truth query of a flight folder (and its detected tracks, where ``results/<flight>/``
+    has them), at the flight's frame rate."""
     folder = Path(folder)
-    toml = folder / "flight.toml"
-    if not toml.is_file():
-        raise InputError(folder, "not a flight folder (no flight.toml)")
-    meta = tomllib.loads(toml.read_text())
-    fps = float(meta.get("fps", fps_default or config.DEFAULT_FPS))
+    fps = load_settings(folder / "flight.toml").fps
     tpath = folder / "truth.csv"
     if not tpath.is_file():
         raise InputError(folder, "no truth.csv to evaluate against")
@@ -165,15 +198,42 @@ def run_evaluation(
     centre=config.CATCH_ZONE_CENTRE,
     radius: float = config.CATCH_ZONE_RADIUS,
     methods: dict[str, Method] | None = None,
-    plots: bool = False,
+    progress=None,
 ) -> EvaluationResult:
-    """Run the evaluation and write ``evaluation.csv`` (+ ``evaluation_queries.csv``, a PNG)."""
+    """Run the evaluation and write ``evaluation.csv`` and ``evaluation_queries.csv``.
+
+    Parameters
+    ----------
+    db_path : path-like
+        The reference database CSV.
+    flights : list of path-like
+        Flight folders with ``truth.csv`` (their ``flight.toml`` gives their frame rate).
+    ns : list of int
+        The observed counts n.
+    out : path-like
+        Output folder.
+    max_queries : int
+        Leave-one-out queries, evenly subsampled (0: all trajectories).
+    fps : float, optional
+        The database's rate (default: the first flight's, else the database's, else
+        :data:`config.DEFAULT_FPS`).
+    centre, radius
+        The catch zone.
+    methods : dict of Method, optional
+        Default :func:`default_methods`.
+    progress : callable(done, total), optional
+        Called once per query.
+
+    Returns
+    -------
+    EvaluationResult
+    """
     t_start = time.perf_counter()
     methods = methods or default_methods()
     flight_q: list[Query] = []
     flight_fps = None
     for f in flights:
-        qs, ffps = _flight_queries(f, fps)
+        qs, ffps = _flight_queries(f)
         flight_fps = flight_fps or ffps
         flight_q.extend(qs)
     db = load_database(db_path, fps=fps or flight_fps)
@@ -183,13 +243,18 @@ def run_evaluation(
     queries = [Query("loo", db.ids[i], db.trajectory(i).copy(), db.trajectory(i), dfps, exclude=int(i)) for i in pick]
     queries += flight_q
     rows = []
-    for q in queries:
+    for j, q in enumerate(queries):
+        if progress is not None:
+            progress(j, len(queries))
+        predictors = query_predictors(q, methods, db)
         for n in ns:
             if n >= len(q.truth) - 1:
                 continue
             for m in methods.values():
-                end, icpt = predict_with(m, q, n, db, centre, radius)
+                end, icpt = predict_with(m, q, n, predictors.get(m.name), centre, radius)
                 rows.append((q.source, q.name, m.name, n, end, icpt))
+    if progress is not None:
+        progress(len(queries), len(queries))
     raw = pd.DataFrame(rows, columns=["source", "query", "method", "n", "end", "intercept"])
     # applicable intercept queries: those whose true entry is after frame n
     app_rows = []
@@ -222,8 +287,4 @@ def run_evaluation(
     out = Path(out)
     write_csv(table, out / "evaluation.csv")
     write_csv(raw.drop(columns=["icpt_ok"]), out / "evaluation_queries.csv")
-    if plots:
-        from throwcli.plots.predict import plot_evaluation
-
-        plot_evaluation(table, out / "evaluation.png")
     return EvaluationResult(table, raw, len(pick), len(flight_q), time.perf_counter() - t_start)

@@ -10,7 +10,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from throwcli.stages.rng import GOLDEN, mix64 as _finalise  # noqa: E402  (one SplitMix64 in the project)
+# The finaliser is rng.mix64, the package's one SplitMix64 body (the CUDA backend compiles
+# that same body; only the independent test references in tests/naive_*.py repeat it).
+from throwcli.stages.rng import GOLDEN
+from throwcli.stages.rng import mix64 as _finalise
 
 _P1 = np.uint64(0xD6E8FEB86659FD93)
 _P2 = np.uint64(0xA0761D6478BD642F)

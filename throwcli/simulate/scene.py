@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from throwcli.camera import _undistort_one
+from throwcli.camera import undistort_point
 from throwcli.simulate.noise import uniform4, value_noise2
 
 # room (world m): back wall x = ROOM_BACK, side walls y = +-ROOM_HALF_WIDTH, ceiling height
@@ -62,7 +62,7 @@ def _ray_map(K, d, tilt, tilt_inv, out):
     """Per-pixel inverse of the lens model (Bouguet's ``normalize``, thesis 3.8.1)."""
     for v in prange(out.shape[0]):
         for u in range(out.shape[1]):
-            x, y = _undistort_one(float(u), float(v), K, d, tilt, tilt_inv)
+            x, y = undistort_point(float(u), float(v), K, d, tilt, tilt_inv)
             out[v, u, 0] = x
             out[v, u, 1] = y
 

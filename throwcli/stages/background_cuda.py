@@ -1,7 +1,7 @@
 """Background subtraction on the GPU (thesis 3.4, eq. 3.4.1): one thread per pixel.
 
-Mirrors :func:`throwcli.stages.background.subtract_background` (same signature, same
-validation, same result): ``max(0, P_I(x, y) - P_BG(x + x_offset, y + y_offset))``,
+Mirrors :func:`throwcli.stages.background.subtract_background` (same signature, the same
+validation function :func:`~throwcli.stages.background.check_subtraction`, same result): ``max(0, P_I(x, y) - P_BG(x + x_offset, y + y_offset))``,
 negative differences clamped to 0 instead of wrapping. The Canny pipeline of
 :mod:`throwcli.stages.canny_cuda` does the same subtraction while it loads its Gaussian
 tiles (:func:`sub_px`), so the full frames are read once and no subtracted image is stored.
@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import cuda
 
-from throwcli.stages.background import _as_gray_u8, check_offsets
-from throwcli.stages.cuda_common import grid2, is_device_array
+from throwcli.stages.background import check_subtraction, is_device_array
+from throwcli.stages.cuda_common import grid2
 
 
 @cuda.jit(device=True)
@@ -59,23 +59,12 @@ def subtract_background(sub, background, x_offset, y_offset, out=None) -> np.nda
 
     Raises
     ------
-    ValueError
+    ParameterError
         When an array is not 2-D uint8, or the offsets place the subimage outside the
         background.
     """
-    sub = _as_gray_u8(sub, "sub")
-    if is_device_array(background):
-        if background.ndim != 2 or background.dtype != np.uint8:
-            raise ValueError("background must be a 2-D uint8 array")
-        d_bg = background
-    else:
-        background = _as_gray_u8(background, "background")
-        d_bg = cuda.to_device(background)
-    xo, yo = check_offsets(sub.shape, d_bg.shape, x_offset, y_offset)
-    if out is None:
-        out = np.empty_like(sub)
-    elif out.shape != sub.shape or out.dtype != np.uint8 or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous uint8 array of shape {sub.shape}")
+    sub, background, xo, yo, out = check_subtraction(sub, background, x_offset, y_offset, out)
+    d_bg = background if is_device_array(background) else cuda.to_device(background)
     h, w = sub.shape
     d_src = cuda.to_device(sub[np.newaxis])
     d_out = cuda.device_array((1, h, w), np.uint8)

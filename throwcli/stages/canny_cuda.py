@@ -41,16 +41,26 @@ import numpy as np
 from numba import cuda
 
 from throwcli import config
-from throwcli.stages import canny as _cpu
-from throwcli.stages.background import check_offsets
+from throwcli.errors import ParameterError
+from throwcli.stages.background import check_background_pair, check_offsets, is_device_array
 from throwcli.stages.background_cuda import sub_px
-from throwcli.stages.canny import CannyResult, N_BINS, _check_image, _check_thresholds
-from throwcli.stages.cuda_common import TILE, blocks1, grid2, is_device_array, pinned
+from throwcli.stages.canny import (
+    EDGE,
+    N_BINS,
+    TG22_Q15,
+    WEAK,
+    CannyResult,
+    auto_params_or_default,
+    check_image,
+    check_subimages,
+    check_threshold_pairs,
+    check_thresholds,
+    check_workspace,
+    check_workspace_size,
+    sq_threshold,
+)
+from throwcli.stages.cuda_common import TILE, blocks1, grid2, pinned
 
-_WEAK = 1
-_EDGE = 2
-_TG22 = 13573
-_T_MAX = 32767.0
 _TP = TILE + 2
 _EMIT_TPB = 256
 _HYST_TPB = 256
@@ -167,7 +177,8 @@ def k_sobel(blur, gx, gy, magp, auto, hist):
 
 @cuda.jit(device=True)
 def _hist_quantile_d(hist, z, start, frac):
-    """Twin of ``canny._hist_quantile`` on row ``z`` of ``hist``."""
+    """Twin of the CPU's ``hist_quantile`` (``_canny_thresholds``) on row ``z`` of ``hist``
+    (a CUDA twin: the CPU rule calls another ``@njit`` function, which device code cannot)."""
     nb = hist.shape[1]
     n = 0
     for v in range(start, nb):
@@ -183,17 +194,15 @@ def _hist_quantile_d(hist, z, start, frac):
     return np.float64(nb - 1)
 
 
-@cuda.jit(device=True)
-def _sq_threshold_d(t):
-    if t <= 0.0:
-        return np.int64(0)
-    t = min(t, _T_MAX)
-    return np.int64(math.floor(t * t))
+#: OpenCV's L2 threshold on the device: ``canny.sq_threshold``'s own Python body compiled as
+#: a device function (it calls no other ``@njit`` function, so numba-cuda can compile it).
+_sq_threshold_d = cuda.jit(device=True)(sq_threshold.py_func)
 
 
 @cuda.jit
 def k_auto(hist, params, used, thr2):
-    """Automatic thresholds (the CPU's rule, ``canny._auto_from_hist``), one thread per image."""
+    """Automatic thresholds (the CPU's rule, ``auto_from_hist`` of ``_canny_thresholds``),
+    one thread per image."""
     z = cuda.grid(1)
     if z < hist.shape[0]:
         high = max(
@@ -210,10 +219,11 @@ def k_auto(hist, params, used, thr2):
 
 @cuda.jit(device=True)
 def _nms_keep_d(mp0, mp1, mp2, ma0, m, ma2, mn0, mn1, mn2, xs, ys):
-    """Twin of ``canny._nms_keep`` (thesis 3.5.3): OpenCV's four sectors in Q15 integers."""
+    """The sector test of the CPU's ``nms_map_row`` (``_canny_kernels``) for one pixel
+    (thesis 3.5.3): OpenCV's four sectors in Q15 integers."""
     x = np.int32(abs(xs))
     y = np.int32(abs(ys)) << 15
-    tg22x = x * np.int32(_TG22)
+    tg22x = x * np.int32(TG22_Q15)
     tg67x = tg22x + (x << 16)
     horiz = y < tg22x
     vert = y > tg67x
@@ -263,7 +273,7 @@ def k_nms(gx, gy, magp, thr2, auto, mapp, queue, counters, nmsmag):
             if keep and m > thr2[z, 0]:
                 v = 2 if m > thr2[z, 1] else 1
             mapp[z, y + 1, x + 1] = v
-            if v == _EDGE:
+            if v == EDGE:
                 slot = cuda.atomic.add(counters, (z, 0), 1)
                 queue[z, slot] = (y + 1) * W + (x + 1)
 
@@ -281,7 +291,7 @@ def k_classify(nmsmag, thr2, mapp, queue, counters):
         if m > thr2[z, 0]:
             v = 2 if m > thr2[z, 1] else 1
         mapp[z, y + 1, x + 1] = v
-        if v == _EDGE:
+        if v == EDGE:
             slot = cuda.atomic.add(counters, (z, 0), 1)
             queue[z, slot] = (y + 1) * (w + 2) + (x + 1)
 
@@ -319,9 +329,9 @@ def k_hysteresis(mapp, queue, counters):
                         continue
                     qr = pr + dr
                     qc = pc + dc
-                    if mapp[z, qr, qc] == _WEAK:
-                        old = cuda.atomic.cas(mapp, (z, qr, qc), _WEAK, _EDGE)
-                        if old == _WEAK:
+                    if mapp[z, qr, qc] == WEAK:
+                        old = cuda.atomic.cas(mapp, (z, qr, qc), WEAK, EDGE)
+                        if old == WEAK:
                             slot = cuda.atomic.add(ht, 1, 1)
                             queue[z, slot] = qr * W + qc
         cuda.syncthreads()
@@ -351,7 +361,7 @@ def k_emit(mapp, edges, points, npts):
     mine = 0
     for r in range(r0, r1):
         for c in range(w):
-            if mapp[z, r + 1, c + 1] == _EDGE:
+            if mapp[z, r + 1, c + 1] == EDGE:
                 mine += 1
     scan[tid] = mine
     cuda.syncthreads()
@@ -367,7 +377,7 @@ def k_emit(mapp, edges, points, npts):
     k = scan[tid] - mine
     for r in range(r0, r1):
         for c in range(w):
-            if mapp[z, r + 1, c + 1] == _EDGE:
+            if mapp[z, r + 1, c + 1] == EDGE:
                 points[z, k, 0] = c
                 points[z, k, 1] = r
                 k += 1
@@ -390,11 +400,7 @@ class CudaCannyWorkspace:
     """
 
     def __init__(self, height: int, width: int, n_images: int = 2):
-        h, w, n = int(height), int(width), int(n_images)
-        if h < 3 or w < 3:
-            raise ValueError(f"Canny needs images of at least 3x3 pixels, got {w}x{h}")
-        if n < 1:
-            raise ValueError("n_images must be at least 1")
+        h, w, n = check_workspace_size(height, width, n_images)
         self.height, self.width, self.n_images = h, w, n
         self.stream = cuda.stream()
         s = self.stream
@@ -432,17 +438,9 @@ class CudaCannyWorkspace:
             self.bg = None
             self._bg_shapes = None
             return
-        if len(backgrounds) != 2:
-            raise ValueError("backgrounds must be a pair (left, right) or None")
         dev = []
-        for name, b in zip(("left background", "right background"), backgrounds):
-            if is_device_array(b):
-                dev.append(b)
-                continue
-            b = np.asarray(b)
-            if b.ndim != 2 or b.dtype != np.uint8:
-                raise ValueError(f"{name} must be a 2-D uint8 array, got {b.ndim}-D {b.dtype}")
-            dev.append(cuda.to_device(np.ascontiguousarray(b), stream=self.stream))
+        for b in check_background_pair(backgrounds):  # device arrays come back as they are
+            dev.append(b if is_device_array(b) else cuda.to_device(b, stream=self.stream))
         self.bg = (dev[0], dev[1])
         self._bg_shapes = (tuple(dev[0].shape), tuple(dev[1].shape))
 
@@ -479,8 +477,8 @@ class CudaCannyWorkspace:
         self.d_offs.copy_to_device(self.h_offs, stream=s)
         if not auto:
             for k in range(n):
-                self.h_thr2[k, 0] = _cpu._sq_threshold(float(lows[k]))
-                self.h_thr2[k, 1] = _cpu._sq_threshold(float(highs[k]))
+                self.h_thr2[k, 0] = sq_threshold(float(lows[k]))
+                self.h_thr2[k, 1] = sq_threshold(float(highs[k]))
                 self.h_used[k, 0] = lows[k]
                 self.h_used[k, 1] = highs[k]
             self.d_thr2.copy_to_device(self.h_thr2, stream=s)
@@ -523,20 +521,6 @@ class CudaCannyWorkspace:
         return out
 
 
-def _check_ws(ws, h, w, n) -> CudaCannyWorkspace:
-    if ws is None:
-        return CudaCannyWorkspace(h, w, n)
-    if not isinstance(ws, CudaCannyWorkspace):
-        raise TypeError("workspace must be a CudaCannyWorkspace")
-    if (ws.height, ws.width) != (h, w) or ws.n_images < n:
-        raise ValueError(f"workspace is for {ws.n_images} image(s) of {ws.width}x{ws.height}, got {n} of {w}x{h}")
-    return ws
-
-
-def _params(auto_params):
-    return _cpu._default_auto_params() if auto_params is None else _cpu._auto_params(*auto_params)
-
-
 def canny(image, low=None, high=None, *, auto=False, workspace=None, auto_params=None) -> CannyResult:
     """Canny edge detector (thesis 3.5) on one 8-bit grey image, on the GPU.
 
@@ -544,11 +528,11 @@ def canny(image, low=None, high=None, *, auto=False, workspace=None, auto_params
     points in raster order, the same thresholds); ``workspace`` is a
     :class:`CudaCannyWorkspace`. The returned arrays are host copies.
     """
-    img = _check_image(image)
+    img = check_image(image)
     h, w = img.shape
-    ws = _check_ws(workspace, h, w, 1)
-    lo, hi = _check_thresholds(config.CANNY_LOW if low is None else low, config.CANNY_HIGH if high is None else high)
-    params = _params(auto_params)
+    ws = check_workspace(workspace, CudaCannyWorkspace, h, w, 1)
+    lo, hi = check_thresholds(config.CANNY_LOW if low is None else low, config.CANNY_HIGH if high is None else high)
+    params = auto_params_or_default(auto_params)
     ws.upload(img[np.newaxis], np.zeros((1, 2), np.int64), [lo], [hi], bool(auto))
     ws.launch(1, False, bool(auto), params)
     npts, used = ws.fetch_counts()
@@ -560,7 +544,7 @@ def canny(image, low=None, high=None, *, auto=False, workspace=None, auto_params
 def _validated_offsets(ws, offsets, n, h, w) -> np.ndarray:
     offs = np.asarray(offsets)
     if offs.shape != (n, 2):
-        raise ValueError(f"offsets must have shape ({n}, 2), got {offs.shape}")
+        raise ParameterError("offsets", f"must have shape ({n}, 2); got {offs.shape}")
     out = np.empty((n, 2), np.int64)
     for k in range(n):
         out[k] = check_offsets((h, w), ws._bg_shapes[k % 2], offs[k, 0], offs[k, 1])
@@ -575,24 +559,16 @@ def run_pair_device(subs, backgrounds, offsets, lows, highs, auto, workspace, au
     ``"resident"`` to reuse what :meth:`CudaCannyWorkspace.set_backgrounds` uploaded;
     ``subtract=False`` skips the subtraction but keeps resident backgrounds. Returns ``n``.
     """
-    subs = np.asarray(subs)
-    if subs.ndim != 3 or subs.dtype != np.uint8:
-        raise ValueError(f"subs must be an (n, h, w) uint8 array, got {subs.shape} {subs.dtype}")
+    subs = check_subimages(subs)
     n, h, w = subs.shape
-    if h < 3 or w < 3:
-        raise ValueError(f"subimages must be at least 3x3 pixels, got {w}x{h}")
-    ws = _check_ws(workspace, h, w, n)
+    ws = check_workspace(workspace, CudaCannyWorkspace, h, w, n)
     if not (isinstance(backgrounds, str) and backgrounds == "resident"):
         ws.set_backgrounds(backgrounds)
     use_bg = ws.bg is not None and subtract
     offs = _validated_offsets(ws, offsets, n, h, w) if use_bg else np.zeros((n, 2), np.int64)
-    lows = np.asarray(lows, np.float64).reshape(-1)
-    highs = np.asarray(highs, np.float64).reshape(-1)
-    if lows.shape != (n,) or highs.shape != (n,):
-        raise ValueError(f"lows and highs must have {n} entries")
-    lh = np.array([_check_thresholds(lows[k], highs[k]) for k in range(n)]).reshape(n, 2)
-    ws.upload(subs, offs, lh[:, 0], lh[:, 1], bool(auto))
-    ws.launch(n, use_bg, bool(auto), _params(auto_params))
+    lo_a, hi_a = check_threshold_pairs(lows, highs, n, bool(auto))
+    ws.upload(subs, offs, lo_a, hi_a, bool(auto))
+    ws.launch(n, use_bg, bool(auto), auto_params_or_default(auto_params))
     return n
 
 
@@ -604,9 +580,7 @@ def edges_pair(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_pa
     (2, N, 2)`` with ``points[k, :n_points[k]]`` in raster order, ``n_points (2,)``; the
     thresholds used are in ``workspace.h_used``. All are host arrays.
     """
-    subs = np.asarray(subs)
-    if subs.ndim != 3 or subs.shape[0] != 2 or subs.dtype != np.uint8:
-        raise ValueError(f"subs must be a (2, h, w) uint8 array, got {subs.shape} {subs.dtype}")
+    subs = check_subimages(subs, 2)
     run_pair_device(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_params)
     ws = workspace
     npts, _ = ws.fetch_counts()
@@ -639,10 +613,10 @@ def edges_batch(subs, backgrounds, offsets, lows, highs, auto, workspace=None, a
     """
     subs = np.asarray(subs)
     if subs.ndim != 4 or subs.shape[1] != 2 or subs.dtype != np.uint8:
-        raise ValueError(f"subs must be a (B, 2, h, w) uint8 array, got {subs.shape} {subs.dtype}")
+        raise ParameterError("subs", f"must be a (B, 2, h, w) uint8 array; got {subs.shape} {subs.dtype}")
     B, _, h, w = subs.shape
     n = 2 * B
-    ws = _check_ws(workspace, h, w, n)
+    ws = check_workspace(workspace, CudaCannyWorkspace, h, w, n)
     run_pair_device(
         np.ascontiguousarray(subs.reshape(n, h, w)), backgrounds, np.asarray(offsets).reshape(n, 2),
         np.asarray(lows, np.float64).reshape(n), np.asarray(highs, np.float64).reshape(n), auto, ws, auto_params,

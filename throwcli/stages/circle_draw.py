@@ -35,20 +35,36 @@ import math
 import numpy as np
 from numba import njit
 
-#: Drawing methods, as the kernels take them.
+from throwcli import config
+from throwcli.errors import ParameterError
+
+#: Drawing methods, as the kernels take them (the CUDA twins test ``method == 1`` too).
 DRAW_PYTHAGORAS = 0
 DRAW_TRIG = 1
-DRAW_METHODS = {"pythagoras": DRAW_PYTHAGORAS, "trig": DRAW_TRIG}
+#: Kernel code of each name of ``config.CIRCLE_DRAWS`` (the vocabulary's one home, in the
+#: order ``pythagoras, trig``; tests/test_hough.py checks the pairing).
+DRAW_METHODS = dict(zip(config.CIRCLE_DRAWS, (DRAW_PYTHAGORAS, DRAW_TRIG)))
 
 _SQRT1_2 = 0.7071067811865476
 
 
 def draw_code(name: str) -> int:
-    """The kernel code of a drawing method name (``pythagoras`` or ``trig``)."""
+    """The kernel code of a drawing method name.
+
+    Parameters
+    ----------
+    name : {"pythagoras", "trig"}
+        One of ``config.CIRCLE_DRAWS``.
+
+    Raises
+    ------
+    ParameterError
+        ``draw`` is not one of them.
+    """
     try:
         return DRAW_METHODS[name]
-    except KeyError:
-        raise ValueError(f"draw must be one of {sorted(DRAW_METHODS)}, not {name!r}") from None
+    except (KeyError, TypeError):
+        raise ParameterError("draw", f"must be one of {config.CIRCLE_DRAWS}; got {name!r}") from None
 
 
 @njit(cache=True)
@@ -250,7 +266,7 @@ def circle_pixels(cx: float, cy: float, r: float, draw: str = "pythagoras") -> n
         Drawing method (thesis 3.6.3.1, 3.6.3.2).
     """
     if not r > 0:
-        raise ValueError(f"radius must be positive, not {r!r}")
+        raise ParameterError("r", f"must be positive; got {r!r}")
     cap = int(max_circle_pixels(float(r)))
     xs = np.empty(cap, np.int64)
     ys = np.empty(cap, np.int64)

@@ -2,8 +2,9 @@
 rounding-exact arithmetic they need, launch geometry and pinned host buffers.
 
 Importing this module imports ``numba.cuda``; throwcli only imports it when the CUDA
-backend is asked for (``throwcli.backends`` resolves stages lazily and checks
-``cuda_available()`` first), so importing throwcli costs nothing on a machine without CUDA.
+backend is asked for (the CUDA detector imports the ``*_cuda`` stages lazily after
+``throwcli.backends.resolve_backend`` has checked ``cuda_available()``), so importing
+throwcli costs nothing on a machine without CUDA.
 ``NUMBA_ENABLE_CUDASIM=1`` must be set before the first import of ``numba.cuda`` to run
 everything in Numba's CUDA simulator.
 
@@ -19,8 +20,8 @@ IEEE correctly rounded on both targets (no ``fastmath``). In the simulator the t
 plain Python arithmetic on doubles, which is what the CPU kernels compute.
 
 The counter-based generator of :mod:`throwcli.stages.rng` is pure 64-bit integer
-arithmetic; its twin here is the same code (on the GPU) or the same integers with explicit
-masking (in the simulator, where numpy scalars would warn on the intended wrap-around).
+arithmetic; its finaliser ``mix64`` is compiled here from rng's own Python body (one
+SplitMix64 in the package), and ``random_index_d`` composes it as ``rng.random_index`` does.
 """
 
 from __future__ import annotations
@@ -59,14 +60,6 @@ def blocks1(n: int, tpb: int = TPB) -> int:
 def pinned(shape, dtype) -> np.ndarray:
     """A page-locked host array (thesis 3.5.1's page-locked memory) for async copies."""
     return cuda.pinned_array(shape, dtype=dtype)
-
-
-def is_device_array(a) -> bool:
-    """Whether ``a`` already lives on the device (a numba device array or CUDA-array-interface object)."""
-    if hasattr(a, "copy_to_host"):
-        return True
-    check = getattr(cuda, "is_cuda_array", None)
-    return bool(check(a)) if check is not None else False
 
 
 # ----------------------------------------------------------------------------------------
@@ -113,19 +106,23 @@ else:  # pragma: no cover - needs a GPU
 
 
 # ----------------------------------------------------------------------------------------
-# counter-based generator (twin of throwcli.stages.rng)
+# counter-based generator (throwcli.stages.rng on the device)
 # ----------------------------------------------------------------------------------------
+# The SplitMix64 finaliser is rng.mix64's own Python body, compiled as a device function:
+# numba-cuda cannot call a CPU ``@njit`` dispatcher from a kernel, but it compiles the
+# plain Python function behind it (``py_func``), with the same uint64 constants. In the
+# simulator that body runs on numpy uint64 scalars, which wrap as the device does but warn
+# on the intended overflow, hence the errstate. ``random_index_d`` stays a twin of
+# ``rng.random_index``: that body calls ``random_u64`` -> ``mix64`` as CPU dispatchers,
+# which device code cannot call.
 if SIM:
     _G = int(_rng.GOLDEN)
-    _M1i = int(_rng._M1)
-    _M2i = int(_rng._M2)
 
-    @cuda.jit(device=True)
-    def mix64_d(z):
-        z = int(z) & _MASK64
-        z = ((z ^ (z >> 30)) * _M1i) & _MASK64
-        z = ((z ^ (z >> 27)) * _M2i) & _MASK64
-        return z ^ (z >> 31)
+    def _mix64_sim(z):
+        with np.errstate(over="ignore"):
+            return int(_rng.mix64.py_func(np.uint64(int(z) & _MASK64)))
+
+    mix64_d = cuda.jit(device=True)(_mix64_sim)
 
     @cuda.jit(device=True)
     def random_index_d(key, counter, n):
@@ -135,19 +132,10 @@ if SIM:
 
 else:  # pragma: no cover - needs a GPU
     _GOLDEN = _rng.GOLDEN
-    _M1 = _rng._M1
-    _M2 = _rng._M2
-    _S30 = _rng._S30
-    _S27 = _rng._S27
-    _S31 = _rng._S31
-    _S32 = _rng._S32
-    _ONE = _rng._ONE
+    _S32 = _rng.S32
+    _ONE = _rng.ONE
 
-    @cuda.jit(device=True)
-    def mix64_d(z):
-        z = (z ^ (z >> _S30)) * _M1
-        z = (z ^ (z >> _S27)) * _M2
-        return z ^ (z >> _S31)
+    mix64_d = cuda.jit(device=True)(_rng.mix64.py_func)
 
     @cuda.jit(device=True)
     def random_index_d(key, counter, n):

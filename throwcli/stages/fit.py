@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from throwcli import config
+from throwcli.errors import ParameterError
 
 
 @njit(cache=True)
@@ -204,18 +205,18 @@ def fit_circle(points: np.ndarray, iters: int = config.RANSAC_REFINE_ITERS) -> t
 
     Raises
     ------
-    ValueError
-        Fewer than three points or a degenerate (collinear) set.
+    ParameterError
+        ``points``: fewer than three or a degenerate (collinear) set.
     """
     pts = np.ascontiguousarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3:
-        raise ValueError("fit_circle needs an (n, 2) array with n >= 3")
+        raise ParameterError("points", "must be an (n, 2) array with n >= 3")
     n = pts.shape[0]
     sx, sy = pts.mean(axis=0)
     inf = np.inf
     kx, ky, kr, _, ok = kasa_fit(pts, n, sx, sy, 0.0, inf)
     if not ok:
-        raise ValueError("points are collinear or degenerate")
+        raise ParameterError("points", "are collinear or degenerate")
     gx, gy, gr, ok = gauss_newton_fit(pts, n, sx, sy, 0.0, inf, kx, ky, kr, int(iters))
     if not ok:
         return float(kx), float(ky), float(kr)

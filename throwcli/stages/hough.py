@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit, prange
 
 from throwcli import config
+from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import circle_offsets, draw_code, max_circle_pixels
 from throwcli.stages.fit import refine_circle
 from throwcli.types import (
@@ -53,8 +54,8 @@ from throwcli.types import (
     CircleFit,
 )
 
-STRATEGIES = ("straightforward", "edge-queue", "inverse")
-_STRATEGY_CODE = {"straightforward": 0, "edge-queue": 1, "inverse": 2}
+#: The voting strategies (``config.HOUGH_STRATEGIES``, the vocabulary's one home).
+STRATEGIES = config.HOUGH_STRATEGIES
 
 
 def integer_radius_window(rmin: float, rmax: float, h: int, w: int) -> tuple[int, int] | None:
@@ -115,8 +116,24 @@ class HoughWorkspace:
 
 
 @njit(cache=True)
-def _build_offsets(rmin, nr, method, dx, dy, counts):
-    """The voting pattern of every radius plane (thesis 3.6.3): circle offsets per radius."""
+def build_offsets(rmin, nr, method, dx, dy, counts):
+    """The voting pattern of every radius plane (thesis 3.6.3): circle offsets per radius.
+
+    Shared with the CUDA twin, which draws the pattern on the host and uploads it, so the
+    votes are bit-identical.
+
+    Parameters
+    ----------
+    rmin : int
+        Radius of plane 0.
+    nr : int
+        Number of planes.
+    method : int
+        ``circle_draw`` kernel code (``draw_code(draw)``).
+    dx, dy : (>= nr, cap) int32
+        Offsets of plane ``k`` in ``dx[k, :counts[k]]``, ``dy[k, :counts[k]]``.
+    counts : (>= nr,) int64
+    """
     for k in range(nr):
         counts[k] = circle_offsets(rmin + k, method, dx[k], dy[k])
 
@@ -241,35 +258,81 @@ def _pick_best(best, nr):
     return bk
 
 
-def _coerce_edges(edges) -> np.ndarray:
+def check_hough_inputs(edges, strategy: str, draw: str, points=None):
+    """Validate a Hough search's inputs (shared with :mod:`throwcli.stages.hough_cuda`).
+
+    Parameters
+    ----------
+    edges : (h, w) array
+        Edge map; a non-uint8 map becomes 0/255 uint8 (any non-zero is an edge).
+    strategy : str
+        One of :data:`STRATEGIES`.
+    draw : str
+        One of ``config.CIRCLE_DRAWS``.
+    points : (n, 2) int, optional
+        Edge points ``[x, y]`` inside the image.
+
+    Returns
+    -------
+    edges : (h, w) uint8, C-contiguous
+    points : (n, 2) int32 or None
+    method : int
+        The drawing method's kernel code.
+
+    Raises
+    ------
+    ParameterError
+        ``edges`` not 2-D, ``strategy`` or ``draw`` not a known name, ``points`` of the
+        wrong shape or outside the image.
+    """
+    if strategy not in STRATEGIES:
+        raise ParameterError("strategy", f"must be one of {STRATEGIES}; got {strategy!r}")
+    method = draw_code(draw)
     e = np.asarray(edges)
     if e.ndim != 2:
-        raise ValueError(f"edges must be a 2-D image, not shape {e.shape}")
+        raise ParameterError("edges", f"must be a 2-D image; got shape {e.shape}")
     if e.dtype != np.uint8:
         e = (e != 0).astype(np.uint8) * np.uint8(255)
-    return np.ascontiguousarray(e)
+    e = np.ascontiguousarray(e)
+    h, w = e.shape
+    pts = None if points is None else _coerce_points(points, h, w)
+    return e, pts, method
 
 
 def _coerce_points(points, h: int, w: int) -> np.ndarray:
     p = np.ascontiguousarray(points, dtype=np.int32)
     if p.ndim != 2 or (p.size and p.shape[1] != 2):
-        raise ValueError(f"points must be an (n, 2) array of [x, y], not shape {p.shape}")
+        raise ParameterError("points", f"must be an (n, 2) array of [x, y]; got shape {p.shape}")
     if p.size == 0:
         return p.reshape(0, 2)
     if p[:, 0].min() < 0 or p[:, 1].min() < 0 or p[:, 0].max() >= w or p[:, 1].max() >= h:
-        raise ValueError("points must lie inside the edge image")
+        raise ParameterError("points", "must lie inside the edge image")
     return p
+
+
+def check_radius_window(rmin: float, rmax: float, h: int, w: int) -> tuple[int, int]:
+    """:func:`integer_radius_window`, raising where the search cannot run.
+
+    Raises
+    ------
+    ParameterError
+        ``rmin``: the window ``rmin..rmax`` is empty, starts below 1 or does not fit.
+    """
+    win = integer_radius_window(float(rmin), float(rmax), h, w)
+    if win is None:
+        raise ParameterError("rmin", f"..rmax window {rmin}..{rmax} is empty, starts below 1 "
+                             f"or does not fit a {h}x{w} image")
+    return win
 
 
 def _run_votes(e, lo, hi, strategy, method, queue, ws):
     """Fill ``ws.acc[:nr]`` and ``ws.plane_best[:nr]`` (``ws`` already fits)."""
     h, w = e.shape
     nr = hi - lo + 1
-    _build_offsets(lo, nr, method, ws.dx, ws.dy, ws.counts)
-    code = _STRATEGY_CODE[strategy]
-    if code == 0:
+    build_offsets(lo, nr, method, ws.dx, ws.dy, ws.counts)
+    if strategy == "straightforward":
         _vote_straightforward(e, nr, ws.dx, ws.dy, ws.counts, ws.acc, ws.plane_best)
-    elif code == 1:
+    elif strategy == "edge-queue":
         _vote_edge_queue(queue, queue.shape[0], h, w, nr, ws.dx, ws.dy, ws.counts, ws.acc, ws.plane_best)
     else:
         _vote_inverse(e, nr, ws.dx, ws.dy, ws.counts, ws.acc)
@@ -287,11 +350,6 @@ def _edge_queue(e, pts, ws, needed: bool):
     return None, int(np.count_nonzero(e))
 
 
-def _check_strategy(strategy: str) -> None:
-    if strategy not in _STRATEGY_CODE:
-        raise ValueError(f"strategy must be one of {STRATEGIES}, not {strategy!r}")
-
-
 def hough_votes(
     edges: np.ndarray,
     rmin: float,
@@ -302,15 +360,16 @@ def hough_votes(
     points: np.ndarray | None = None,
 ) -> np.ndarray:
     """The Hough space itself, ``(rmax - rmin + 1, h, w)`` int32 (a copy; for tests and
-    plots). Plane ``k`` is radius ``ceil(rmin) + k``. Raises ValueError for a bad window."""
-    _check_strategy(strategy)
-    method = draw_code(draw)
-    e = _coerce_edges(edges)
+    plots). Plane ``k`` is radius ``ceil(rmin) + k``.
+
+    Raises
+    ------
+    ParameterError
+        Bad inputs (:func:`check_hough_inputs`) or radius window (:func:`check_radius_window`).
+    """
+    e, pts, method = check_hough_inputs(edges, strategy, draw, points)
     h, w = e.shape
-    win = integer_radius_window(float(rmin), float(rmax), h, w)
-    if win is None:
-        raise ValueError(f"bad radius window {rmin}..{rmax} for a {h}x{w} image")
-    pts = None if points is None else _coerce_points(points, h, w)
+    win = check_radius_window(rmin, rmax, h, w)
     ws = HoughWorkspace((h, w), win[1] - win[0] + 1, win[1])
     queue, _ = _edge_queue(e, pts, ws, strategy == "edge-queue")
     _run_votes(e, win[0], win[1], strategy, method, queue, ws)
@@ -356,17 +415,19 @@ def hough_circle(
         ``x, y, r`` in subimage px, ``score`` the votes of the winning cell; or a failed
         fit: ``no_edges`` (empty map), ``too_few_edges`` (< 3 edge points), ``no_circle``
         (fewer than ``config.CIRCLE_MIN_SUPPORT`` votes), ``bad_radius_window``.
+
+    Raises
+    ------
+    ParameterError
+        Bad inputs (:func:`check_hough_inputs`).
     """
-    _check_strategy(strategy)
-    method = draw_code(draw)
-    e = _coerce_edges(edges)
+    e, pts, method = check_hough_inputs(edges, strategy, draw, points)
     h, w = e.shape
     win = integer_radius_window(float(rmin), float(rmax), h, w)
     if win is None:
         return CircleFit.failed(CIRCLE_BAD_WINDOW)
     lo, hi = win
     nr = hi - lo + 1
-    pts = None if points is None else _coerce_points(points, h, w)
     ws = workspace if workspace is not None else HoughWorkspace((h, w), nr, hi)
     ws.ensure((h, w), nr, hi)
     queue, n = _edge_queue(e, pts, ws, refine or strategy == "edge-queue")
@@ -377,19 +438,35 @@ def hough_circle(
     _run_votes(e, lo, hi, strategy, method, queue, ws)
     k = int(_pick_best(ws.plane_best, nr))
     votes, cy, cx = (int(v) for v in ws.plane_best[k])
+    return finish_fit(votes, k, cy, cx, lo, queue, refine)
+
+
+def finish_fit(votes: int, k: int, y: int, x: int, lo: int, points: np.ndarray, refine: bool) -> CircleFit:
+    """The result of a Hough maximum (shared with the CUDA twin).
+
+    Parameters
+    ----------
+    votes, k, y, x : int
+        The winning cell's votes, plane, row and column.
+    lo : int
+        Radius of plane 0.
+    points : (n, 2) int32
+        The edge points, for the refinement.
+    refine : bool
+        Refine by least squares on the points near the circle (thesis 3.6 + beyond).
+
+    Returns
+    -------
+    CircleFit
+        ``no_circle`` below ``config.CIRCLE_MIN_SUPPORT`` votes, else ``ok``.
+    """
     if votes < config.CIRCLE_MIN_SUPPORT:
         return CircleFit.failed(CIRCLE_NONE)
-    x, y, r = float(cx), float(cy), float(lo + k)
+    cx, cy, r = float(x), float(y), float(lo + k)
     if refine:
-        x, y, r, _ = refine_circle(
-            queue,
-            queue.shape[0],
-            x,
-            y,
-            r,
-            config.CIRCLE_REFINE_BAND_PX,
-            config.CIRCLE_REFINE_PASSES,
-            config.RANSAC_REFINE_ITERS,
+        cx, cy, r, _ = refine_circle(
+            points, points.shape[0], cx, cy, r, config.CIRCLE_REFINE_BAND_PX,
+            config.CIRCLE_REFINE_PASSES, config.RANSAC_REFINE_ITERS,
             config.CIRCLE_REFINE_MAX_SHIFT_PX,
         )
-    return CircleFit(float(x), float(y), float(r), float(votes), CIRCLE_OK)
+    return CircleFit(float(cx), float(cy), float(r), float(votes), CIRCLE_OK)

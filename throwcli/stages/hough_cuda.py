@@ -33,11 +33,17 @@ import numpy as np
 from numba import cuda
 
 from throwcli import config
-from throwcli.stages import hough as _cpu
-from throwcli.stages.circle_draw import draw_code, max_circle_pixels
+from throwcli.errors import ParameterError
+from throwcli.stages.circle_draw import max_circle_pixels
 from throwcli.stages.cuda_common import TPB, blocks1, grid2, k_fill_i32, k_fill_i64
-from throwcli.stages.fit import refine_circle
-from throwcli.types import CIRCLE_BAD_WINDOW, CIRCLE_NO_EDGES, CIRCLE_NONE, CIRCLE_OK, CIRCLE_TOO_FEW, CircleFit
+from throwcli.stages.hough import (
+    build_offsets,
+    check_hough_inputs,
+    check_radius_window,
+    finish_fit,
+    integer_radius_window,
+)
+from throwcli.types import CIRCLE_BAD_WINDOW, CIRCLE_NO_EDGES, CIRCLE_TOO_FEW, CircleFit
 
 MAX_SEARCHES = ("global", "shared")
 _LOW32 = 0xFFFFFFFF
@@ -169,7 +175,7 @@ class CudaHoughWorkspace:
         """Upload the voting offsets of planes lo..lo+nr-1 (host-drawn, as the CPU's)."""
         key = (lo, nr, method)
         if self._pattern != key:
-            _cpu._build_offsets(lo, nr, method, self.dx, self.dy, self.counts)
+            build_offsets(lo, nr, method, self.dx, self.dy, self.counts)
             s = self.stream
             self.d_dx.copy_to_device(self.dx, stream=s)
             self.d_dy.copy_to_device(self.dy, stream=s)
@@ -235,19 +241,13 @@ def points_of(edges: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.stack([xs, ys], axis=1).astype(np.int32))
 
 
-def _check_search(search):
-    if search not in MAX_SEARCHES:
-        raise ValueError(f"max_search must be one of {MAX_SEARCHES}, not {search!r}")
-
-
 def _prepare(edges, points, strategy, draw, search):
-    _cpu._check_strategy(strategy)
-    _check_search(search)
-    method = draw_code(draw)
-    e = _cpu._coerce_edges(edges)
-    h, w = e.shape
-    pts = points_of(e) if points is None else _cpu._coerce_points(points, h, w)
-    return method, e, pts
+    """The CPU stage's checks (:func:`~throwcli.stages.hough.check_hough_inputs`), the
+    maximum search's name, and the edge points (from the map when not given)."""
+    if search not in MAX_SEARCHES:
+        raise ParameterError("max_search", f"must be one of {MAX_SEARCHES}; got {search!r}")
+    e, pts, method = check_hough_inputs(edges, strategy, draw, points)
+    return method, e, points_of(e) if pts is None else pts
 
 
 def _upload(e, pts, stream):
@@ -263,9 +263,7 @@ def hough_votes(edges, rmin, rmax, *, strategy="edge-queue", draw="pythagoras", 
     :func:`throwcli.stages.hough.hough_votes`, for tests and plots)."""
     method, e, pts = _prepare(edges, points, strategy, draw, "global")
     h, w = e.shape
-    win = _cpu.integer_radius_window(float(rmin), float(rmax), h, w)
-    if win is None:
-        raise ValueError(f"bad radius window {rmin}..{rmax} for a {h}x{w} image")
+    win = check_radius_window(rmin, rmax, h, w)
     nr = win[1] - win[0] + 1
     ws = CudaHoughWorkspace((h, w), nr, win[1])
     d_e, d_p = _upload(e, pts, ws.stream)
@@ -273,19 +271,6 @@ def hough_votes(edges, rmin, rmax, *, strategy="edge-queue", draw="pythagoras", 
     out = ws.acc[:nr].copy_to_host(stream=ws.stream)
     ws.stream.synchronize()
     return out
-
-
-def finish_fit(votes, k, y, x, lo, pts, refine) -> CircleFit:
-    """Status and optional host refinement of a Hough maximum (as the CPU's)."""
-    if votes < config.CIRCLE_MIN_SUPPORT:
-        return CircleFit.failed(CIRCLE_NONE)
-    cx, cy, r = float(x), float(y), float(lo + k)
-    if refine:
-        cx, cy, r, _ = refine_circle(
-            pts, pts.shape[0], cx, cy, r, config.CIRCLE_REFINE_BAND_PX, config.CIRCLE_REFINE_PASSES,
-            config.RANSAC_REFINE_ITERS, config.CIRCLE_REFINE_MAX_SHIFT_PX,
-        )
-    return CircleFit(float(cx), float(cy), float(r), float(votes), CIRCLE_OK)
 
 
 def hough_circle(
@@ -310,7 +295,7 @@ def hough_circle(
     """
     method, e, pts = _prepare(edges, points, strategy, draw, max_search)
     h, w = e.shape
-    win = _cpu.integer_radius_window(float(rmin), float(rmax), h, w)
+    win = integer_radius_window(float(rmin), float(rmax), h, w)
     if win is None:
         return CircleFit.failed(CIRCLE_BAD_WINDOW)
     lo, hi = win

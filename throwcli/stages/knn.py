@@ -50,10 +50,11 @@ import numpy as np
 from numba import njit, prange
 
 from throwcli import config
-from throwcli.errors import UsageError
+from throwcli.errors import ParameterError
 from throwcli.io.database import ReferenceDB
 
-MODES = ("positions", "deltas")
+#: The comparison modes (eq. 3.9.5 positions, eq. 3.9.11 deltas).
+MODES = config.KNN_MODES
 
 _REL_SLACK = 1e-9
 _ABS_SLACK = 1e-9  # metres; bounds are compared with this much tolerance
@@ -169,10 +170,12 @@ def _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr):
 
 
 @njit(cache=True)
-def _prepare_into(obs, n, deltas, q, valid, cnt, qp):
-    """The compared sequence of the first n observed positions (the positions, or their
-    differences, eq. 3.9.11) with NaN elements zeroed, its validity flags, valid-count prefix
-    and prefix sums, written into preallocated buffers. Returns its length m."""
+def prepare_sequence(obs, n, deltas, q, valid, cnt, qp):
+    """The compared sequence of the first n observed positions (thesis 3.9: the positions, or
+    their differences, eq. 3.9.11) with NaN elements zeroed, its validity flags, valid-count
+    prefix and prefix sums, written into preallocated buffers (q (>= m, 3), valid (>= m,),
+    cnt (>= m + 1,), qp (>= m + 1, 3)). Returns its length m (n, or n - 1 for deltas; the
+    caller keeps n >= 1 for deltas). Shared by the CPU search and its CUDA twin."""
     m = n - 1 if deltas else n
     cnt[0] = 0
     for c in range(3):
@@ -200,25 +203,6 @@ def _prepare_into(obs, n, deltas, q, valid, cnt, qp):
         qp[i + 1, 1] = qp[i, 1] + e1
         qp[i + 1, 2] = qp[i, 2] + e2
     return m
-
-
-@njit(cache=True)
-def _prepare(q):
-    """Validity flags, valid-count prefix, NaN-zeroed copy and prefix sums of the observed sequence."""
-    m = q.shape[0]
-    valid = np.zeros(m, dtype=np.uint8)
-    cnt = np.zeros(m + 1, dtype=np.int64)
-    qc = np.zeros((m, 3))
-    qp = np.zeros((m + 1, 3))
-    for i in range(m):
-        ok = np.isfinite(q[i, 0]) and np.isfinite(q[i, 1]) and np.isfinite(q[i, 2])
-        cnt[i + 1] = cnt[i] + (1 if ok else 0)
-        for c in range(3):
-            if ok:
-                qc[i, c] = q[i, c]
-            qp[i + 1, c] = qp[i, c] + qc[i, c]
-        valid[i] = 1 if ok else 0
-    return valid, cnt, qc, qp
 
 
 @njit(cache=True, inline="always")
@@ -423,11 +407,6 @@ def _select(best_d, k, taken, sel):
     return n_sel
 
 
-def observed_sequence(observed: np.ndarray, mode: str) -> np.ndarray:
-    """The compared sequence: the positions, or their consecutive differences (eq. 3.9.11)."""
-    return observed if mode == "positions" else observed[1:] - observed[:-1]
-
-
 #: Shift evaluations (trajectories x shifts) below which the serial search is used: a short
 #: search finishes before a parallel region's threads would be woken. Measured on 2 cores with
 #: the 188-throw database (~30,000 evaluations): parallel 0.106 ms, serial 0.189 ms per frame.
@@ -441,24 +420,96 @@ def _excluded_indices(exclude, n_traj):
     ex = np.asarray(exclude)
     excluded = np.flatnonzero(ex) if ex.dtype == bool else np.unique(ex.astype(np.int64).ravel())
     if len(excluded) and (excluded.min() < 0 or excluded.max() >= n_traj):
-        raise ValueError("exclude names a trajectory outside the database")
+        raise ParameterError("exclude", "names a trajectory outside the database")
     return excluded
 
 
-def _validate(db, k, mode, out_of_range_pct, exclude):
+def validate_search(db: ReferenceDB, k, mode: str, out_of_range_pct, exclude=None) -> tuple[int, np.ndarray]:
+    """Check the options of a k-NN search (CPU and CUDA alike).
+
+    Parameters
+    ----------
+    db : ReferenceDB
+    k, mode, out_of_range_pct, exclude
+        As :func:`knn_match`.
+
+    Returns
+    -------
+    k : int
+    excluded : ndarray of int64
+        The positions of the excluded trajectories (sorted, unique).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``mode``, ``out_of_range_pct``, ``exclude`` or ``k`` (k < 1, or larger than the
+        number of trajectories left after the exclusion).
+    """
     if mode not in MODES:
-        raise UsageError(f"--mode must be one of {', '.join(MODES)}; got '{mode}'")
+        raise ParameterError("mode", f"must be one of {', '.join(MODES)}; got '{mode}'")
     if not (0.0 <= float(out_of_range_pct) <= 100.0):
-        raise UsageError(f"--out-of-range must be between 0 and 100; got {out_of_range_pct}")
+        raise ParameterError("out_of_range_pct", f"must be between 0 and 100; got {out_of_range_pct}")
     k = int(k)
     n_traj = db.n_trajectories
     excluded = _excluded_indices(exclude, n_traj)
     n_active = n_traj - len(excluded)
     if k < 1:
-        raise UsageError(f"--k must be at least 1; got {k}")
+        raise ParameterError("k", f"must be at least 1; got {k}")
     if k > n_active:
-        raise UsageError(f"--k {k} is larger than the number of reference trajectories ({n_active})")
+        raise ParameterError("k", f"{k} is larger than the number of reference trajectories ({n_active})")
     return k, excluded
+
+
+def check_observed(observed) -> np.ndarray:
+    """The observation as a float64 ``(n, 3)`` array.
+
+    Raises
+    ------
+    ParameterError
+        ``observed`` of another shape.
+    """
+    obs = np.asarray(observed, dtype=np.float64)
+    if obs.ndim != 2 or obs.shape[1] != 3:
+        raise ParameterError("observed", f"must have shape (n, 3); got {obs.shape}")
+    return obs
+
+
+def require_comparable(n_valid: int, deltas: bool) -> None:
+    """Raise :class:`ParameterError` (``observed``) when no element can be compared."""
+    if n_valid < 1:
+        raise ParameterError("observed", f"has nothing to compare: no finite observed {'delta' if deltas else 'position'}")
+
+
+def max_out_of_range(out_of_range_pct: float, n_valid: int) -> int:
+    """How many of the ``n_valid`` compared elements may lie outside a reference:
+    ``floor(P_or / 100 * n_valid)`` (thesis 3.9, eq. 3.9.8), robust to rounding."""
+    return int(np.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
+
+
+def compared_sequence(observed: np.ndarray, deltas: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The compared sequence of a whole observation (see :func:`prepare_sequence`).
+
+    Parameters
+    ----------
+    observed : ndarray (n, 3), float64
+    deltas : bool
+
+    Returns
+    -------
+    q : ndarray (m, 3)
+        The positions or deltas, NaN elements zeroed.
+    valid : ndarray (m,), uint8
+    cnt : ndarray (m + 1,), int64
+        The running count of valid elements (``cnt[m]`` = the number compared at most).
+    """
+    n = observed.shape[0]
+    cap = max(n, 1)
+    q = np.zeros((cap, 3))
+    valid = np.zeros(cap, dtype=np.uint8)
+    cnt = np.zeros(cap + 1, dtype=np.int64)
+    qp = np.zeros((cap + 1, 3))
+    m = 0 if (deltas and n < 1) else prepare_sequence(observed, n, deltas, q, valid, cnt, qp)
+    return q[:m], valid[:m], cnt[: m + 1]
 
 
 class KnnMatcher:
@@ -472,7 +523,7 @@ class KnnMatcher:
     ----------
     db : ReferenceDB
     k, mode, out_of_range_pct, exclude
-        As :func:`knn_match`; validated here (UsageError / ValueError as there).
+        As :func:`knn_match`; validated here (:func:`validate_search`).
     max_observed : int
         Expected longest observation (buffers grow past it when needed).
     parallel : bool or None
@@ -482,7 +533,7 @@ class KnnMatcher:
     def __init__(self, db: ReferenceDB, k: int = config.KNN_K, mode: str = "positions",
                  out_of_range_pct: float = config.KNN_OUT_OF_RANGE_PCT, exclude=None,
                  max_observed: int = 128, parallel: bool | None = None):
-        self.k, excluded = _validate(db, k, mode, out_of_range_pct, exclude)
+        self.k, excluded = validate_search(db, k, mode, out_of_range_pct, exclude)
         self.db = db
         self.mode = mode
         self.deltas = mode == "deltas"
@@ -521,13 +572,30 @@ class KnnMatcher:
             return bool(self.parallel)
         return self.positions.shape[0] * (self.positions.shape[1] + m) >= PARALLEL_MIN_WORK
 
-    def prepare(self, observed: np.ndarray, n: int) -> int:
-        """Fill the compared sequence from the first n rows of ``observed`` (float64, (>=n, 3));
-        returns the number of finite elements."""
+    def load(self, observed: np.ndarray, n: int) -> int:
+        """Fill the compared sequence from the first n rows of ``observed``.
+
+        Parameters
+        ----------
+        observed : ndarray (>= n, 3), float64
+        n : int
+
+        Returns
+        -------
+        int
+            The number of finite elements (0: nothing to compare, :meth:`search` would fail).
+        """
+        if self.deltas and n < 1:
+            self.m = 0
+            return 0
         if n > self.cap:
             self._alloc(max(n, 2 * self.cap))
-        self.m = _prepare_into(observed, n, self.deltas, self.q, self.valid, self.cnt, self.q_prefix)
+        self.m = prepare_sequence(observed, n, self.deltas, self.q, self.valid, self.cnt, self.q_prefix)
         return int(self.cnt[self.m])
+
+    def compared(self) -> tuple[np.ndarray, np.ndarray]:
+        """The loaded compared sequence (NaN elements zeroed) and its validity flags (views)."""
+        return self.q[: self.m], self.valid[: self.m]
 
     def match(self, observed, n: int | None = None, hint=None) -> Matches:
         """The k best trajectories for the first ``n`` observed positions (all when None).
@@ -536,24 +604,20 @@ class KnnMatcher:
         shifts give a starting upper bound that saves the first pass. The result does not depend
         on it.
 
-        Raises ValueError when there is nothing to compare (as :func:`knn_match`).
+        Raises ParameterError (a ValueError) when there is nothing to compare (as :func:`knn_match`).
         """
-        obs = np.asarray(observed, dtype=np.float64)
-        if obs.ndim != 2 or obs.shape[1] != 3:
-            raise ValueError(f"observed must have shape (n, 3); got {obs.shape}")
+        obs = check_observed(observed)
         n = obs.shape[0] if n is None else int(n)
         if n > obs.shape[0]:
-            raise ValueError(f"n = {n} is more than the {obs.shape[0]} observed rows")
-        if self.deltas and n < 1:
-            n_valid = 0
-        else:
-            n_valid = self.prepare(obs, n)
-        if n_valid < 1:
-            raise ValueError(f"nothing to compare: no finite observed {'position' if not self.deltas else 'delta'}")
-        return self._search(n_valid, hint)
+            raise ParameterError("n", f"= {n} is more than the {obs.shape[0]} observed rows")
+        require_comparable(self.load(obs, n), self.deltas)
+        return self.search(hint)
 
-    def _search(self, n_valid: int, hint=None) -> Matches:
+    def search(self, hint=None) -> Matches:
+        """The k best trajectories for the sequence of the last :meth:`load` (which found at
+        least one finite element); ``hint`` as in :meth:`match`."""
         m = self.m
+        n_valid = int(self.cnt[m])
         q, valid, cnt, qp = self.q[:m], self.valid[:m], self.cnt[: m + 1], self.q_prefix[: m + 1]
         use_lb = n_valid == m
         if use_lb and not self.deltas:
@@ -562,7 +626,7 @@ class KnnMatcher:
             prefix = self._prefix
         else:
             prefix = _NO_PREFIX
-        max_out = int(np.floor(self.pct / 100.0 * n_valid + 1e-9))
+        max_out = max_out_of_range(self.pct, n_valid)
         k = self.k
         db, lengths, active = self.positions, self.lengths, self.active
         par = self._use_parallel(m)
@@ -621,10 +685,9 @@ def knn_match(
 
     Raises
     ------
-    UsageError
-        k < 1, k larger than the number of (non-excluded) trajectories, a bad mode or P_or.
-    ValueError
-        Observed array of the wrong shape or with fewer than one finite element to compare.
+    ParameterError
+        (a ValueError) k < 1, k larger than the number of (non-excluded) trajectories, a bad
+        mode, P_or or exclude; an observed array of the wrong shape or with nothing to compare.
 
     See Also
     --------

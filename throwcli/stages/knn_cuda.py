@@ -1,6 +1,8 @@
 """k-nearest-neighbour matching on the GPU (thesis 3.9.1, 3.9.2).
 
-Mirrors :func:`throwcli.stages.knn.knn_match` (same signature, shift convention,
+Mirrors :class:`throwcli.stages.knn.KnnMatcher` / :func:`~throwcli.stages.knn.knn_match`
+(same options and their validation, :func:`~throwcli.stages.knn.validate_search`; the same
+compared sequence, :func:`~throwcli.stages.knn.compared_sequence`; shift convention,
 out-of-range rule, NaN handling, ordering and :class:`~throwcli.stages.knn.Matches`):
 
 ``k_knn``
@@ -19,24 +21,22 @@ out-of-range rule, NaN handling, ordering and :class:`~throwcli.stages.knn.Match
 
 The top k over trajectories (distance, then trajectory position) is picked on the host
 from the per-trajectory bests; the CPU's exact prunings are not needed on the GPU, every
-admissible shift is scored. The database is uploaded once and kept on the device.
+admissible shift is scored. A :class:`DeviceMatcher` uploads its database's reference
+elements once and keeps them on the device for as long as its owner keeps it.
 """
 
 from __future__ import annotations
 
 import math
-import weakref
 
 import numpy as np
 from numba import cuda
 from numba import float64 as nb_float64
 
 from throwcli import config
-from throwcli.errors import UsageError
 from throwcli.io.database import ReferenceDB
-from throwcli.stages import knn as _cpu
 from throwcli.stages.cuda_common import TPB, add_rn, f64_bits, mul_rn
-from throwcli.stages.knn import MODES, Matches
+from throwcli.stages.knn import Matches, check_observed, compared_sequence, max_out_of_range, require_comparable, validate_search
 
 _INF_BITS = int(np.array([np.inf]).view(np.int64)[0])
 _BIG = np.int64(2**62)
@@ -147,65 +147,97 @@ def k_knn(q, valid, cnt, elems, lens, active, m, max_out, use_shared, best_d, be
         best_n[t] = bn
 
 
-class _DeviceDB:
-    """One database's reference elements resident on the device (per mode)."""
-
-    def __init__(self, db: ReferenceDB):
-        self.ref = weakref.ref(db)
-        self.modes = {}
-
-    def get(self, db, deltas: bool):
-        if deltas not in self.modes:
-            pos = db.positions
-            if deltas:
-                el = np.ascontiguousarray(pos[:, 1:] - pos[:, :-1]) if pos.shape[1] > 1 else np.zeros((pos.shape[0], 1, 3))
-                lens = np.maximum(db.lengths - 1, 0)
-            else:
-                el = pos
-                lens = db.lengths
-            el = np.where(np.isfinite(el), el, 0.0)
-            self.modes[deltas] = (cuda.to_device(np.ascontiguousarray(el)), cuda.to_device(lens.astype(np.int64)),
-                                  int(lens.max(initial=0)))
-        return self.modes[deltas]
-
-
-_CACHE: dict[int, _DeviceDB] = {}
-
-
-def _device_db(db: ReferenceDB) -> _DeviceDB:
-    entry = _CACHE.get(id(db))
-    if entry is None or entry.ref() is not db:
-        entry = _DeviceDB(db)
-        _CACHE[id(db)] = entry
-        weakref.finalize(db, _CACHE.pop, id(db), None)
-    return entry
-
-
 def _threads(n_shifts: int) -> int:
     return max(32, min(TPB, ((n_shifts + 31) // 32) * 32))
 
 
-def per_trajectory(q_clean, valid, cnt, db, deltas, max_out, active):
-    """Best (distance, shift, n_compared) of every trajectory, computed on the device."""
-    m = q_clean.shape[0]
-    d_el, d_len, lmax = _device_db(db).get(db, deltas)
-    T = db.n_trajectories
-    nt = _threads(lmax + m)
-    shared_bytes = 8 * 3 * (m + lmax)
-    use_shared = shared_bytes <= _SHARED_LIMIT
-    stream = cuda.stream()
-    d_q = cuda.to_device(np.ascontiguousarray(q_clean).reshape(-1), stream=stream)
-    d_v = cuda.to_device(valid.astype(np.uint8), stream=stream)
-    d_c = cuda.to_device(cnt.astype(np.int64), stream=stream)
-    d_a = cuda.to_device(active.astype(np.uint8), stream=stream)
-    d_bd = cuda.device_array(T, np.float64, stream=stream)
-    d_bs = cuda.device_array(T, np.int64, stream=stream)
-    d_bn = cuda.device_array(T, np.int64, stream=stream)
-    k_knn[T, nt, stream, shared_bytes if use_shared else 0](d_q, d_v, d_c, d_el, d_len, d_a, m, max_out, use_shared,
-                                                            d_bd, d_bs, d_bn)
-    out = (d_bd.copy_to_host(stream=stream), d_bs.copy_to_host(stream=stream), d_bn.copy_to_host(stream=stream))
-    stream.synchronize()
-    return out
+class DeviceMatcher:
+    """The k-NN search of one database on the GPU, for a match per frame.
+
+    Built once per database and options (the options are validated and the reference
+    elements, positions or deltas, uploaded here); :meth:`match` then uploads only the
+    observation. Results are those of :class:`throwcli.stages.knn.KnnMatcher` with the same
+    arguments (the same trajectories and shifts; distances equal to rounding). The device
+    copies live as long as the object.
+
+    Parameters
+    ----------
+    db : ReferenceDB
+    k, mode, out_of_range_pct, exclude
+        As :func:`throwcli.stages.knn.knn_match`.
+    """
+
+    def __init__(self, db: ReferenceDB, k: int = config.KNN_K, mode: str = "positions",
+                 out_of_range_pct: float = config.KNN_OUT_OF_RANGE_PCT, exclude=None):
+        self.k, excluded = validate_search(db, k, mode, out_of_range_pct, exclude)
+        self.db = db
+        self.mode = mode
+        self.deltas = mode == "deltas"
+        self.pct = float(out_of_range_pct)
+        self.active = np.ones(db.n_trajectories, np.uint8)
+        self.active[excluded] = 0
+        pos = db.positions
+        if self.deltas:
+            el = np.ascontiguousarray(pos[:, 1:] - pos[:, :-1]) if pos.shape[1] > 1 else np.zeros((pos.shape[0], 1, 3))
+            lens = np.maximum(db.lengths - 1, 0)
+        else:
+            el = pos
+            lens = db.lengths
+        el = np.where(np.isfinite(el), el, 0.0)
+        self._elems = cuda.to_device(np.ascontiguousarray(el))
+        self._lens = cuda.to_device(lens.astype(np.int64))
+        self._lmax = int(lens.max(initial=0))
+        self._active = cuda.to_device(self.active)
+
+    def per_trajectory(self, q_clean, valid, cnt, max_out):
+        """Best (distance, shift, n_compared) of every trajectory, computed on the device.
+
+        ``q_clean``, ``valid``, ``cnt`` as :func:`throwcli.stages.knn.compared_sequence`
+        returns them; ``max_out`` as :func:`throwcli.stages.knn.max_out_of_range`.
+        """
+        m = q_clean.shape[0]
+        T = self.db.n_trajectories
+        nt = _threads(self._lmax + m)
+        shared_bytes = 8 * 3 * (m + self._lmax)
+        use_shared = shared_bytes <= _SHARED_LIMIT
+        stream = cuda.stream()
+        d_q = cuda.to_device(np.ascontiguousarray(q_clean).reshape(-1), stream=stream)
+        d_v = cuda.to_device(valid.astype(np.uint8), stream=stream)
+        d_c = cuda.to_device(cnt.astype(np.int64), stream=stream)
+        d_bd = cuda.device_array(T, np.float64, stream=stream)
+        d_bs = cuda.device_array(T, np.int64, stream=stream)
+        d_bn = cuda.device_array(T, np.int64, stream=stream)
+        k_knn[T, nt, stream, shared_bytes if use_shared else 0](d_q, d_v, d_c, self._elems, self._lens, self._active, m, max_out,
+                                                                use_shared, d_bd, d_bs, d_bn)
+        out = (d_bd.copy_to_host(stream=stream), d_bs.copy_to_host(stream=stream), d_bn.copy_to_host(stream=stream))
+        stream.synchronize()
+        return out
+
+    def match(self, observed) -> Matches:
+        """The k best trajectories for an observation (all its rows), as
+        :meth:`throwcli.stages.knn.KnnMatcher.match`.
+
+        Raises
+        ------
+        ParameterError
+            (a ValueError) an observed array of the wrong shape or with nothing to compare.
+        """
+        obs = check_observed(observed)
+        q_clean, valid, cnt = compared_sequence(obs, self.deltas)
+        n_valid = int(cnt[-1])
+        require_comparable(n_valid, self.deltas)
+        best_d, best_s, best_n = self.per_trajectory(q_clean, valid, cnt, max_out_of_range(self.pct, n_valid))
+        n_traj = self.db.n_trajectories
+        order = np.lexsort((np.arange(n_traj), best_d))
+        sel = np.array([t for t in order if np.isfinite(best_d[t])][: self.k], dtype=np.int64)
+        return Matches(
+            traj=sel.copy(),
+            shift=best_s[sel].copy(),
+            distance=best_d[sel].copy(),
+            n_compared=best_n[sel].copy(),
+            ids=[self.db.ids[i] for i in sel],
+            mode=self.mode,
+        )
 
 
 def knn_match(observed, db: ReferenceDB, k: int = config.KNN_K, mode: str = "positions",
@@ -213,44 +245,7 @@ def knn_match(observed, db: ReferenceDB, k: int = config.KNN_K, mode: str = "pos
     """Find the k reference trajectories closest to an observed flight, on the GPU.
 
     Parameters, errors and result as :func:`throwcli.stages.knn.knn_match` (the same
-    trajectories and shifts; distances equal to rounding).
+    trajectories and shifts; distances equal to rounding). It uploads the database on every
+    call: a per-frame caller keeps a :class:`DeviceMatcher` instead.
     """
-    if mode not in MODES:
-        raise UsageError(f"--mode must be one of {', '.join(MODES)}; got '{mode}'")
-    if not (0.0 <= float(out_of_range_pct) <= 100.0):
-        raise UsageError(f"--out-of-range must be between 0 and 100; got {out_of_range_pct}")
-    k = int(k)
-    n_traj = db.n_trajectories
-    active = np.ones(n_traj, np.uint8)
-    if exclude is not None:
-        ex = np.asarray(exclude)
-        excluded = np.flatnonzero(ex) if ex.dtype == bool else np.unique(ex.astype(np.int64).ravel())
-        if len(excluded) and (excluded.min() < 0 or excluded.max() >= n_traj):
-            raise ValueError("exclude names a trajectory outside the database")
-        active[excluded] = 0
-    n_active = int(active.sum())
-    if k < 1:
-        raise UsageError(f"--k must be at least 1; got {k}")
-    if k > n_active:
-        raise UsageError(f"--k {k} is larger than the number of reference trajectories ({n_active})")
-    obs = np.asarray(observed, dtype=np.float64)
-    if obs.ndim != 2 or obs.shape[1] != 3:
-        raise ValueError(f"observed must have shape (n, 3); got {obs.shape}")
-    deltas = mode == "deltas"
-    q = np.ascontiguousarray(obs[1:] - obs[:-1] if deltas else obs)
-    valid, cnt, q_clean, _ = _cpu._prepare(q)
-    n_valid = int(cnt[-1])
-    if n_valid < 1:
-        raise ValueError(f"nothing to compare: no finite observed {'position' if mode == 'positions' else 'delta'}")
-    max_out = int(np.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
-    best_d, best_s, best_n = per_trajectory(q_clean, valid, cnt, db, deltas, max_out, active)
-    order = np.lexsort((np.arange(n_traj), best_d))
-    sel = np.array([t for t in order if np.isfinite(best_d[t])][:k], dtype=np.int64)
-    return Matches(
-        traj=sel.copy(),
-        shift=best_s[sel].copy(),
-        distance=best_d[sel].copy(),
-        n_compared=best_n[sel].copy(),
-        ids=[db.ids[i] for i in sel],
-        mode=mode,
-    )
+    return DeviceMatcher(db, k, mode, out_of_range_pct, exclude).match(observed)

@@ -22,6 +22,7 @@ _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-
 
 
 def subtract_background(sub: np.ndarray, background: np.ndarray, x_offset: int, y_offset: int) -> np.ndarray:
+    """``cv2.subtract`` of the subimage's window of the full-frame background (saturating at 0)."""
     h, w = sub.shape
     return cv2.subtract(sub, background[y_offset : y_offset + h, x_offset : x_offset + w])
 
@@ -47,8 +48,22 @@ def hough_circle(image: np.ndarray, rmin: float, rmax: float, high: float = 50.0
     return CircleFit(x, y, r, 0.0)
 
 
-def triangulate(calib: StereoCalibration, uv_left: np.ndarray, uv_right: np.ndarray, method: str = "dlt", ball_radius=None) -> Triangulation:
-    """cv2.undistortPoints (iterated to convergence) + cv2.triangulatePoints."""
+def triangulate(calib: StereoCalibration, uv_left: np.ndarray, uv_right: np.ndarray) -> Triangulation:
+    """cv2.undistortPoints (iterated to convergence) + cv2.triangulatePoints (linear DLT).
+
+    The reference for :func:`throwcli.stages.stereo.triangulate` with ``method="dlt"`` and
+    no sphere-bias correction (OpenCV has neither the midpoint method nor the correction).
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+    uv_left, uv_right : (n, 2) array_like
+        Distorted full-frame pixels.
+
+    Returns
+    -------
+    Triangulation
+    """
     uvl = np.ascontiguousarray(np.atleast_2d(uv_left), dtype=np.float64).reshape(-1, 1, 2)
     uvr = np.ascontiguousarray(np.atleast_2d(uv_right), dtype=np.float64).reshape(-1, 1, 2)
     L, R = calib.left, calib.right

@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from throwcli import config
+from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import DRAW_TRIG, count_hits_pythagoras, count_hits_trig, draw_code
 from throwcli.stages.fit import refine_circle
 from throwcli.stages.rng import random_index, seed_to_u64, stream_key
@@ -221,7 +222,7 @@ def inlier_radius(inlier_tol: float) -> int:
     """The neighbourhood half-width ``k = floor(inlier_tol)`` of an inlier tolerance."""
     tol = float(inlier_tol)
     if not (tol >= 0 and math.isfinite(tol)):
-        raise ValueError(f"inlier_tol must be a finite number >= 0, not {inlier_tol!r}")
+        raise ParameterError("inlier_tol", f"must be a finite number >= 0; got {inlier_tol!r}")
     return int(math.floor(tol + 1e-9))
 
 
@@ -254,16 +255,23 @@ class RansacWorkspace:
         return self.stamp
 
 
-def _check_trials(trials) -> int:
+def check_trials(trials) -> int:
+    """The number of trials as an int (shared with the CUDA twin).
+
+    Raises
+    ------
+    ParameterError
+        ``trials`` is below 1.
+    """
     t = int(trials)
     if t < 1:
-        raise ValueError(f"trials must be >= 1, not {trials!r}")
+        raise ParameterError("trials", f"must be >= 1; got {trials!r}")
     return t
 
 
 def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, streams, out, workspace):
     m = points.shape[0]
-    trials = _check_trials(trials)
+    trials = check_trials(trials)
     k = inlier_radius(inlier_tol)
     method = draw_code(draw)
     ws = workspace if workspace is not None else RansacWorkspace(shape, trials, m)
@@ -303,15 +311,32 @@ def fits_from_out(out: np.ndarray) -> list[CircleFit]:
     return fits
 
 
-def _coerce_points(points, h: int, w: int) -> np.ndarray:
+def check_circle_inputs(points, edges) -> tuple[np.ndarray, int, int]:
+    """Validate :func:`ransac_circle`'s points and edge map (shared with the CUDA twin).
+
+    Returns
+    -------
+    points : (n, 2) int32, C-contiguous
+    h, w : int
+        The image size.
+
+    Raises
+    ------
+    ParameterError
+        ``edges`` not 2-D; ``points`` not (n, 2) or outside the image.
+    """
+    e = np.asarray(edges)
+    if e.ndim != 2:
+        raise ParameterError("edges", f"must be a 2-D image; got shape {e.shape}")
+    h, w = e.shape
     p = np.ascontiguousarray(points, dtype=np.int32)
     if p.size == 0:
-        return p.reshape(0, 2)
+        return p.reshape(0, 2), h, w
     if p.ndim != 2 or p.shape[1] != 2:
-        raise ValueError(f"points must be an (n, 2) array of [x, y], not shape {p.shape}")
+        raise ParameterError("points", f"must be an (n, 2) array of [x, y]; got shape {p.shape}")
     if p[:, 0].min() < 0 or p[:, 1].min() < 0 or p[:, 0].max() >= w or p[:, 1].max() >= h:
-        raise ValueError("points must lie inside the edge image")
-    return p
+        raise ParameterError("points", "must lie inside the edge image")
+    return p, h, w
 
 
 def ransac_circle(
@@ -363,11 +388,7 @@ def ransac_circle(
         ``no_edges``, ``too_few_edges`` or ``no_circle`` (no trial kept, e.g. only
         collinear triples, or fewer than ``config.CIRCLE_MIN_SUPPORT`` inliers).
     """
-    e = np.asarray(edges)
-    if e.ndim != 2:
-        raise ValueError(f"edges must be a 2-D image, not shape {e.shape}")
-    h, w = e.shape
-    p = _coerce_points(points, h, w)
+    p, h, w = check_circle_inputs(points, edges)
     n = p.shape[0]
     pts = p.reshape(1, n, 2) if n else np.zeros((1, 1, 2), np.int32)
     out = np.empty((1, 5), np.float64)
@@ -381,20 +402,27 @@ def ransac_circle(
 def check_pair_inputs(points, n_points, edges, rmins, rmaxs, out):
     """Validate and coerce :func:`ransac_pair`'s inputs (shared with the CUDA twin).
 
-    Returns ``(points (m, N>=1, 2) int32, n_points (m,) int64, edges, rmins, rmaxs, out)``.
+    Returns
+    -------
+    (points (m, N>=1, 2) int32, n_points (m,) int64, edges, rmins, rmaxs, out)
+
+    Raises
+    ------
+    ParameterError
+        Names the first bad argument.
     """
     pts = np.asarray(points)
     if pts.ndim != 3 or pts.shape[2] != 2:
-        raise ValueError(f"points must be (m, N, 2), not shape {pts.shape}")
+        raise ParameterError("points", f"must be (m, N, 2); got shape {pts.shape}")
     if pts.dtype != np.int32 or not pts.flags.c_contiguous:
         pts = np.ascontiguousarray(pts, dtype=np.int32)
     m = pts.shape[0]
     e = np.asarray(edges)
     if e.ndim != 3 or e.shape[0] != m:
-        raise ValueError(f"edges must be ({m}, h, w), not shape {e.shape}")
+        raise ParameterError("edges", f"must be ({m}, h, w); got shape {e.shape}")
     npts = np.asarray(n_points, dtype=np.int64).reshape(m)
     if (npts < 0).any() or (npts > pts.shape[1]).any():
-        raise ValueError("n_points must lie in [0, N]")
+        raise ParameterError("n_points", "must lie in [0, N]")
     if pts.shape[1] == 0:
         pts = np.zeros((m, 1, 2), np.int32)
     lo = np.asarray(rmins, dtype=np.float64).reshape(m)
@@ -402,7 +430,7 @@ def check_pair_inputs(points, n_points, edges, rmins, rmaxs, out):
     if out is None:
         out = np.empty((m, 5), np.float64)
     elif out.shape != (m, 5) or out.dtype != np.float64 or not out.flags.c_contiguous:
-        raise ValueError(f"out must be a C-contiguous ({m}, 5) float64 array")
+        raise ParameterError("out", f"must be a C-contiguous ({m}, 5) float64 array")
     return pts, npts, e, lo, hi, out
 
 

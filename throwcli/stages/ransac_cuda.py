@@ -30,6 +30,7 @@ from numba import cuda
 from numba.cuda.random import create_xoroshiro128p_states, xoroshiro128p_uniform_float64
 
 from throwcli import config
+from throwcli.errors import ParameterError
 from throwcli.stages import ransac as _cpu
 from throwcli.stages.circle_draw import draw_code
 from throwcli.stages.cuda_common import (
@@ -185,7 +186,7 @@ def launch_device(ws, d_edges, d_points, npts, rmins, rmaxs, trials, seed, inlie
     rmax per image (``ransac.window_status``). Nothing is synchronised.
     """
     if rng not in RNGS:
-        raise ValueError(f"rng must be one of {RNGS}, not {rng!r}")
+        raise ParameterError("rng", f"must be one of {RNGS}; got {rng!r}")
     m = len(npts)
     h, w = ws.shape
     k = _cpu.inlier_radius(inlier_tol)
@@ -250,7 +251,7 @@ def finish(points_host, n, status, best, trial, key, refine, out_row, rng="count
 
 def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, streams, out, workspace, rng):
     m = points.shape[0]
-    trials = _cpu._check_trials(trials)
+    trials = _cpu.check_trials(trials)
     ws = workspace if workspace is not None else CudaRansacWorkspace(shape, trials, m)
     ws.ensure(shape, trials, m)
     s = ws.stream
@@ -296,11 +297,7 @@ def ransac_circle(
     ``workspace`` is a :class:`CudaRansacWorkspace` (``workspace.d_scores`` holds the
     trials' inlier counts afterwards). ``rng="xoroshiro"`` uses numba.cuda.random instead.
     """
-    e = np.asarray(edges)
-    if e.ndim != 2:
-        raise ValueError(f"edges must be a 2-D image, not shape {e.shape}")
-    h, w = e.shape
-    p = _cpu._coerce_points(points, h, w)
+    p, h, w = _cpu.check_circle_inputs(points, edges)
     n = p.shape[0]
     pts = p.reshape(1, n, 2) if n else np.zeros((1, 1, 2), np.int32)
     out = np.empty((1, 5), np.float64)

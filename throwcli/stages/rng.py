@@ -11,6 +11,11 @@ shared, so the same seed gives the same triples on any number of CPU threads or 
 Only 64-bit unsigned integer arithmetic (wrapping multiply, xor, shift) is used, which
 Numba compiles identically for the CPU and for CUDA device code. All constants are
 ``np.uint64`` so that Numba never promotes a mixed signed/unsigned expression to float.
+
+:func:`mix64` is the project's one SplitMix64 finaliser: the CPU kernels call it, the
+simulator's noise (:mod:`throwcli.simulate.noise`) builds on it, and the CUDA backend
+compiles this same Python body as a device function (``throwcli.stages.cuda_common``).
+The plain-Python reference the tests check it against lives in ``tests/naive_circles.py``.
 """
 
 from __future__ import annotations
@@ -26,9 +31,10 @@ _M2 = np.uint64(0x94D049BB133111EB)
 _S30 = np.uint64(30)
 _S27 = np.uint64(27)
 _S31 = np.uint64(31)
-_S32 = np.uint64(32)
+#: The shift and the one of the index and counter arithmetic (uint64, shared with the CUDA twins).
+S32 = np.uint64(32)
 _S11 = np.uint64(11)
-_ONE = np.uint64(1)
+ONE = np.uint64(1)
 _TWO_M53 = 1.0 / 9007199254740992.0  # 2**-53
 
 
@@ -48,13 +54,13 @@ def mix64(z):
 @njit(cache=True)
 def stream_key(seed, stream):
     """The key of one stream (RANSAC: one image of the pair) for a uint64 seed."""
-    return mix64(np.uint64(seed) + GOLDEN * (np.uint64(stream) + _ONE))
+    return mix64(np.uint64(seed) + GOLDEN * (np.uint64(stream) + ONE))
 
 
 @njit(cache=True)
 def random_u64(key, counter):
     """Element ``counter`` (>= 0) of the SplitMix64 sequence started at ``key``."""
-    return mix64(np.uint64(key) + GOLDEN * (np.uint64(counter) + _ONE))
+    return mix64(np.uint64(key) + GOLDEN * (np.uint64(counter) + ONE))
 
 
 @njit(cache=True)
@@ -62,8 +68,8 @@ def random_index(key, counter, n):
     """A uniform integer in ``[0, n)`` for ``0 < n < 2**32`` (multiply-shift, no modulo bias
     beyond ``n / 2**32``), thesis 3.7.1's 'random number between 0 and the queue's highest index'.
     """
-    hi = random_u64(key, counter) >> _S32
-    return np.int64((hi * np.uint64(n)) >> _S32)
+    hi = random_u64(key, counter) >> S32
+    return np.int64((hi * np.uint64(n)) >> S32)
 
 
 @njit(cache=True)
@@ -71,16 +77,3 @@ def random_uniform(key, counter):
     """A uniform float64 in ``[0, 1)`` from the top 53 bits."""
     return np.float64(random_u64(key, counter) >> _S11) * _TWO_M53
 
-
-def reference_u64(seed: int, stream: int, counter: int) -> int:
-    """Pure-Python ``random_u64(stream_key(seed, stream), counter)`` for tests and docs."""
-
-    def mix(z: int) -> int:
-        z &= _MASK64
-        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
-        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK64
-        return z ^ (z >> 31)
-
-    g = 0x9E3779B97F4A7C15
-    key = mix((seed & _MASK64) + g * (stream + 1))
-    return mix(key + g * (counter + 1))

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from throwcli import config
+from throwcli.errors import ParameterError
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,14 @@ class SmoothResult:
 
 
 @njit(cache=True)
-def _transition(dt, q):
+def transition(dt, q):
+    """Transition ``F`` and process noise ``Q`` of the constant-acceleration model over ``dt``
+    (thesis 2.2.5 / 4.1.5; white-noise jerk of spectral density ``q``, see the module docstring).
+
+    Returns
+    -------
+    F, Q : ndarray (3, 3)
+    """
     F = np.eye(3)
     F[0, 1] = dt
     F[0, 2] = 0.5 * dt * dt
@@ -90,7 +98,7 @@ def _kalman_axis(t, z, q, r, p0):
     r2 = r * r
     for i in range(n):
         if i > 0:
-            F, Q = _transition(t[i] - t[i - 1], q)
+            F, Q = transition(t[i] - t[i - 1], q)
             x = F @ x
             P = F @ P @ F.T + Q
         if np.isfinite(z[i]):
@@ -114,7 +122,7 @@ def _rts_axis(t, xs, Ps, q):
     xs_s = xs.copy()
     Ps_s = Ps.copy()
     for i in range(n - 2, -1, -1):
-        F, Q = _transition(t[i + 1] - t[i], q)
+        F, Q = transition(t[i + 1] - t[i], q)
         Pp = F @ Ps[i] @ F.T + Q
         C = Ps[i] @ F.T @ np.linalg.inv(Pp)
         xs_s[i] = xs[i] + C @ (xs_s[i + 1] - F @ xs[i])
@@ -126,11 +134,11 @@ def _check(t, positions):
     t = np.ascontiguousarray(t, dtype=np.float64)
     p = np.ascontiguousarray(positions, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or t.shape != (p.shape[0],):
-        raise ValueError(f"expected t (n,) and positions (n, 3); got {t.shape} and {p.shape}")
+        raise ParameterError("positions", f"must have shape (n, 3) with t (n,); got t {t.shape} and positions {p.shape}")
     if t.shape[0] and not np.all(np.diff(t) > 0):
-        raise ValueError("t must be strictly increasing")
+        raise ParameterError("t", "must be strictly increasing")
     if not np.all(np.isfinite(t)):
-        raise ValueError("t must be finite")
+        raise ParameterError("t", "must be finite")
     return t, p
 
 
@@ -166,7 +174,7 @@ def rts_smooth(t, positions, q: float = config.RTS_Q, r: float = config.RTS_R_M,
     if n == 0:
         return SmoothResult(np.zeros((0, 3)), states, covs, filt, fcov)
     if not np.isfinite(p).any():
-        raise ValueError("no finite position to smooth")
+        raise ParameterError("positions", "has no finite position to smooth")
     for a in range(3):
         xs, Ps = _kalman_axis(t, np.ascontiguousarray(p[:, a]), float(q), float(r), p0)
         xs_s, Ps_s = _rts_axis(t, xs, Ps, float(q))

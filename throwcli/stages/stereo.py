@@ -20,14 +20,40 @@ triangulated again.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from throwcli.camera import StereoCalibration, _project_one, _undistort_one
+from throwcli.camera import StereoCalibration, project_point, undistort_point
+from throwcli.config import TRIANGULATION_METHODS
+from throwcli.errors import ParameterError
 
-METHODS = ("dlt", "midpoint")
+#: Triangulation methods, in the order of the kernels' method codes (0: DLT, 1: midpoint).
+METHODS = TRIANGULATION_METHODS
 _N_OUTLINE = 48
+
+
+def method_code(method: str) -> int:
+    """The kernels' code for a triangulation method.
+
+    Parameters
+    ----------
+    method : {"dlt", "midpoint"}
+
+    Returns
+    -------
+    int
+        Its index in :data:`METHODS`.
+
+    Raises
+    ------
+    ParameterError
+        For a name not in :data:`METHODS`.
+    """
+    if method not in METHODS:
+        raise ParameterError("method", f"must be one of {', '.join(METHODS)}; got {method!r}")
+    return METHODS.index(method)
 
 
 @dataclass
@@ -46,6 +72,24 @@ class Triangulation:
     residual: np.ndarray
 
 
+class StereoPoint(NamedTuple):
+    """One triangulated stereo pair (its own arrays: a later triangulation leaves it alone).
+
+    Attributes
+    ----------
+    X_left : (3,) float64
+        Position in the left camera's frame (calibration units).
+    X_world : (3,) float64 or None
+        Position in the world frame, where the calibration has a world transform.
+    residual : float
+        RMS reprojection error over both images, px.
+    """
+
+    X_left: np.ndarray
+    X_world: np.ndarray | None
+    residual: float
+
+
 class StereoRig:
     """Calibration arrays packed once for the kernels (one per flight, reused per frame)."""
 
@@ -59,14 +103,35 @@ class StereoRig:
         self.has_world = calib.T_world_left is not None
         self.W = calib.T_world_left if self.has_world else np.eye(4)
 
-    def triangulate_one(self, ul, vl, ur, vr, method: int = 0, ball_radius: float = 0.0):
-        """One stereo pair of distorted full-frame pixels -> (X_left(3), X_world(3), residual)."""
-        out = np.empty(7)
+    def triangulate_one(
+        self, ul: float, vl: float, ur: float, vr: float, method: str = "dlt", ball_radius: float = 0.0,
+        scratch: np.ndarray | None = None,
+    ) -> StereoPoint:
+        """Triangulate one stereo pair of distorted full-frame pixels.
+
+        Parameters
+        ----------
+        ul, vl, ur, vr : float
+            Left and right pixel (distorted, full-frame).
+        method : {"dlt", "midpoint"}
+        ball_radius : float
+            If > 0 (calibration units), correct the sphere-image bias of a ball this size.
+        scratch : (7,) float64, optional
+            The kernel's output buffer, for callers that triangulate every frame (the
+            result is copied out of it).
+
+        Returns
+        -------
+        StereoPoint
+        """
+        out = np.empty(7) if scratch is None else scratch
         _triangulate_one_kernel(
             ul, vl, ur, vr, self.K1, self.d1, self.t1, self.ti1, self.K2, self.d2, self.t2, self.ti2,
-            self.R, self.T, self.W, method, ball_radius, out,
+            self.R, self.T, self.W, method_code(method), ball_radius, out,
         )
-        return out
+        return StereoPoint(
+            X_left=out[0:3].copy(), X_world=out[3:6].copy() if self.has_world else None, residual=float(out[6]),
+        )
 
 
 def triangulate(
@@ -91,18 +156,22 @@ def triangulate(
     Returns
     -------
     Triangulation
+
+    Raises
+    ------
+    ParameterError
+        For an unknown ``method`` or pixel arrays that are not both (n, 2).
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    code = method_code(method)
     uvl = np.ascontiguousarray(np.atleast_2d(uv_left), dtype=np.float64)
     uvr = np.ascontiguousarray(np.atleast_2d(uv_right), dtype=np.float64)
     if uvl.shape != uvr.shape or uvl.shape[1] != 2:
-        raise ValueError("uv_left and uv_right must both be (n, 2)")
+        raise ParameterError("uv_left", f"and uv_right must both be (n, 2); got {uvl.shape} and {uvr.shape}")
     rig = StereoRig(calib)
     out = np.empty((uvl.shape[0], 7))
     _triangulate_many(
         uvl, uvr, rig.K1, rig.d1, rig.t1, rig.ti1, rig.K2, rig.d2, rig.t2, rig.ti2,
-        rig.R, rig.T, rig.W, METHODS.index(method), 0.0 if ball_radius is None else float(ball_radius), out,
+        rig.R, rig.T, rig.W, code, 0.0 if ball_radius is None else float(ball_radius), out,
     )
     return Triangulation(
         X_left=out[:, 0:3].copy(),
@@ -205,7 +274,7 @@ def _outline_centre(X0, X1, X2, radius, K, d, tilt, out):
         r0 = ca * c0 + sa * (cp * e10 + sp * e20)
         r1 = ca * c1 + sa * (cp * e11 + sp * e21)
         r2 = ca * c2 + sa * (cp * e12 + sp * e22)
-        us[k], vs[k] = _project_one(r0, r1, r2, K, d, tilt)
+        us[k], vs[k] = project_point(r0, r1, r2, K, d, tilt)
     # Kasa fit u^2+v^2 + D u + E v + F = 0, each sample weighted by its share of the arc
     # length: a detector's edge pixels are spread evenly along the outline, not in phi.
     S = np.zeros((3, 3))
@@ -240,15 +309,15 @@ def _sphere_bias(X0, X1, X2, radius, K, d, tilt, bias):
     """Outline-circle centre minus projected centre, px (the sphere-image bias)."""
     oc = np.empty(2)
     _outline_centre(X0, X1, X2, radius, K, d, tilt, oc)
-    u, v = _project_one(X0, X1, X2, K, d, tilt)
+    u, v = project_point(X0, X1, X2, K, d, tilt)
     bias[0] = oc[0] - u
     bias[1] = oc[1] - v
 
 
 @njit(cache=True)
 def _solve_pair(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, method, X):
-    xl, yl = _undistort_one(ul, vl, K1, d1, t1, ti1)
-    xr, yr = _undistort_one(ur, vr, K2, d2, t2, ti2)
+    xl, yl = undistort_point(ul, vl, K1, d1, t1, ti1)
+    xr, yr = undistort_point(ur, vr, K2, d2, t2, ti2)
     if method == 0:
         _dlt(xl, yl, xr, yr, R, T, X)
     else:
@@ -279,11 +348,11 @@ def _triangulate_one_kernel(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R,
     for i in range(3):
         out[3 + i] = W[i, 0] * X[0] + W[i, 1] * X[1] + W[i, 2] * X[2] + W[i, 3]
     # residual against the (corrected) centres: what the geometry cannot explain
-    pu, pv = _project_one(X[0], X[1], X[2], K1, d1, t1)
+    pu, pv = project_point(X[0], X[1], X[2], K1, d1, t1)
     Xr0 = R[0, 0] * X[0] + R[0, 1] * X[1] + R[0, 2] * X[2] + T[0]
     Xr1 = R[1, 0] * X[0] + R[1, 1] * X[1] + R[1, 2] * X[2] + T[1]
     Xr2 = R[2, 0] * X[0] + R[2, 1] * X[1] + R[2, 2] * X[2] + T[2]
-    qu, qv = _project_one(Xr0, Xr1, Xr2, K2, d2, t2)
+    qu, qv = project_point(Xr0, Xr1, Xr2, K2, d2, t2)
     el = (pu - ul) ** 2 + (pv - vl) ** 2
     er = (qu - ur) ** 2 + (qv - vr) ** 2
     out[6] = np.sqrt(0.5 * (el + er))

@@ -1,0 +1,102 @@
+"""What the per-backend frame detectors share: their read-only set-up, the RANSAC seed per
+frame, the buffers every backend fills, and the host triangulation (thesis 3.8 places the
+one point per frame on the host, whichever backend found the circles).
+
+An implementation is built by :func:`throwcli.detect.backend.build_frame_impl` from a
+:class:`FrameSetup` and never sees the :class:`~throwcli.detect.frame.FrameDetector` that
+owns it: everything per flight comes in the set-up, everything per frame (the frame number
+included) comes in the call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from throwcli.camera import StereoCalibration
+from throwcli.config import DetectParams
+from throwcli.stages.stereo import StereoPoint, StereoRig
+
+
+@dataclass(frozen=True)
+class FrameSetup:
+    """Everything a frame detector needs for one flight, fixed when it is built.
+
+    Attributes
+    ----------
+    params : DetectParams
+        Resolved detection parameters (after the backend's own adjustments).
+    rig : StereoRig
+        The calibration packed for the triangulation kernels.
+    method : str
+        Triangulation method, one of :data:`throwcli.config.TRIANGULATION_METHODS`.
+    ball_radius : float
+        The ball's radius, calibration units (metres).
+    sphere_bias : bool
+        Correct the sphere-image centre bias before the final triangulation.
+    backgrounds : (left, right) full-frame uint8 images, or None
+        None when the flight has none or the options turned background use off.
+    calibration : StereoCalibration
+    shape : (height, width)
+        Size of every subimage of the flight; the buffers are made for it.
+    """
+
+    params: DetectParams
+    rig: StereoRig
+    method: str
+    ball_radius: float
+    sphere_bias: bool
+    backgrounds: tuple[np.ndarray, np.ndarray] | None
+    calibration: StereoCalibration
+    shape: tuple[int, int]
+
+
+def frame_seed(seed: int, frame: int) -> int:
+    """A distinct, reproducible RANSAC stream per frame (independent of thread count).
+
+    Parameters
+    ----------
+    seed : int
+        The run's seed (``DetectParams.seed``).
+    frame : int
+        The frame number.
+
+    Returns
+    -------
+    int
+        A non-negative 63-bit seed.
+    """
+    return (int(seed) * 1_000_003 + int(frame)) & 0x7FFFFFFFFFFFFFFF
+
+
+class FrameImpl:
+    """The calls every backend offers, and the buffers they share.
+
+    ``circles(frame, left, right, offl, offr, th, windows, gates, timings)`` finds one circle
+    per image and returns ``(fits, used_thresholds)``; ``candidates(frame, kmax)`` offers
+    alternative circles per image (None: not offered); ``triangulate`` turns one pair of
+    full-frame centres into a :class:`~throwcli.stages.stereo.StereoPoint`; ``last_edges``
+    copies the last frame's edge maps (for plots).
+    """
+
+    def __init__(self, setup: FrameSetup):
+        self.setup = setup
+        self.params = setup.params
+        self.shape = tuple(setup.shape)
+        self.offsets = np.zeros((2, 2), dtype=np.int64)
+        self.lows = np.zeros(2)
+        self.highs = np.zeros(2)
+        self.rmins = np.zeros(2)
+        self.rmaxs = np.zeros(2)
+        # the kernel's output buffer, reused every call; StereoPoint copies out of it
+        self.tri_out = np.empty(7)
+
+    def candidates(self, frame: int, kmax: int):
+        """Alternative circles per image for stereo-consistent acquisition (None: not offered)."""
+        return None
+
+    def triangulate(self, ul: float, vl: float, ur: float, vr: float) -> StereoPoint:
+        """Triangulate one pair of distorted full-frame pixels with the flight's rig."""
+        s = self.setup
+        return s.rig.triangulate_one(ul, vl, ur, vr, s.method, s.ball_radius if s.sphere_bias else 0.0, scratch=self.tri_out)

@@ -1,0 +1,249 @@
+"""A whole flight through the detector (thesis 3.3-3.8): parameters resolved against the
+flight's ``flight.toml``, every frame through :class:`~throwcli.detect.frame.FrameDetector`,
+the contract's ``tracks.csv`` table and the run's summary (truth errors, RTS tracking error).
+
+Returns plain dataclasses; the CLI prints and writes them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+
+from throwcli import config
+from throwcli.backends import resolve_backend
+from throwcli.config import DetectParams
+from throwcli.detect.frame import FrameDetector, FrameResult, check_params
+from throwcli.errors import InputError, ParameterError
+from throwcli.io.flight import Flight, load_flight
+from throwcli.io.tracks import Truth
+from throwcli.stages.smoothing import tracking_error
+
+TRACK_COLUMNS = ["frame", "t", "status", "left_u", "left_v", "left_r", "right_u", "right_v", "right_r", "x", "y", "z"]
+#: Statuses that mean the input data was bad (the command exits 3 after writing every row).
+INPUT_STATUSES = {
+    "no_left", "no_right", "no_offsets", "bad_offsets", "duplicate_offsets", "duplicate_frame",
+    "unreadable", "outside_background",
+}
+
+
+@dataclass
+class DetectSummary:
+    """Counts and errors of one detection run (what ``throwcli detect`` prints)."""
+
+    frames: int
+    ok: int
+    failed: dict[str, int]
+    median_residual_px: float
+    error_median_mm: float | None = None
+    error_p95_mm: float | None = None
+    tracking_error_mm: float | None = None
+    input_problems: list[str] = field(default_factory=list)
+
+
+@dataclass
+class DetectResult:
+    """One flight's detection: every frame's result, the tracks table and the summary."""
+
+    flight: str
+    backend: str
+    params: DetectParams
+    frames: list[FrameResult]
+    tracks: pd.DataFrame
+    summary: DetectSummary
+    world: bool
+    #: a few frames kept for plots: frame -> (left, right, edges_left, edges_right)
+    samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+def resolve_params(flight: Flight, params: DetectParams) -> DetectParams:
+    """Fill what the options left open from flight.toml, and check the result.
+
+    Parameters
+    ----------
+    flight : Flight
+    params : DetectParams
+        ``threshold_mode="default"`` takes fixed thresholds or a light profile from
+        flight.toml when it has them, else automatic thresholds; an unset radius window
+        takes flight.toml's radius profile or range.
+
+    Returns
+    -------
+    DetectParams
+        A new object; ``params`` is left as it was.
+
+    Raises
+    ------
+    ParameterError
+        For threshold_mode ``profile`` without a light profile anywhere, or parameters out
+        of range (see :func:`~throwcli.detect.frame.check_params`).
+    """
+    s = flight.settings
+    p = DetectParams(**{k: getattr(params, k) for k in params.__dataclass_fields__})
+    if p.threshold_mode == "default":
+        if p.light_profile or s.light_profile:
+            p.threshold_mode = "profile"
+        elif s.low is not None or s.high is not None:
+            p.threshold_mode = "fixed"
+        else:
+            p.threshold_mode = "auto"
+    if p.threshold_mode == "fixed":
+        if s.low is not None and params.low == config.CANNY_LOW:
+            p.low = s.low
+        if s.high is not None and params.high == config.CANNY_HIGH:
+            p.high = s.high
+    if p.threshold_mode == "profile" and not p.light_profile:
+        p.light_profile = list(s.light_profile)
+        if not p.light_profile:
+            raise ParameterError(
+                "light_profile", "must be given when threshold_mode is 'profile' (or set [detection].light_profile in flight.toml)")
+    if p.radius_range is None and not p.radius_profile:
+        if s.radius_profile:
+            p.radius_profile = list(s.radius_profile)
+        elif s.radius_range is not None:
+            p.radius_range = s.radius_range
+    check_params(p)
+    return p
+
+
+def detect_flight(
+    flight: Flight | str | Path,
+    params: DetectParams | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    keep_samples: int = 4,
+) -> DetectResult:
+    """Detect and localise the ball in every frame of a flight.
+
+    Parameters
+    ----------
+    flight : Flight or path
+    params : DetectParams, optional
+    progress : callable(done, total), optional
+    keep_samples : int
+        How many frames (spread over the flight) to keep images and edge maps of, for plots.
+
+    Returns
+    -------
+    DetectResult
+        ``tracks`` has one row per frame in the contract's columns; bad frames carry their
+        status and empty cells.
+    """
+    if not isinstance(flight, Flight):
+        flight = load_flight(flight)
+    params = resolve_params(flight, params or DetectParams(threshold_mode="default"))
+    backend = resolve_backend(params.backend)
+    det = FrameDetector(flight, params, backend)
+    frames = flight.frames
+    keep = set(frames[i] for i in np.linspace(0, len(frames) - 1, min(keep_samples, len(frames))).astype(int)) if frames else set()
+    results: list[FrameResult] = []
+    samples = {}
+    for i, fr in enumerate(frames):
+        e = flight.entries[fr]
+        t = fr / flight.fps
+        if e.status is not None:
+            results.append(FrameResult(frame=fr, t=t, status=e.status, message=e.message))
+        else:
+            try:
+                left, right = flight.load_pair(fr)
+            except InputError as exc:
+                status = "outside_background" if "outside" in exc.problem else "unreadable"
+                results.append(FrameResult(frame=fr, t=t, status=status, message=str(exc)))
+            else:
+                r = det.detect(fr, left, right)
+                results.append(r)
+                if fr in keep:
+                    samples[fr] = (left.copy(), right.copy(), *det.last_edges())
+        if progress is not None:
+            progress(i + 1, len(frames))
+    tracks = tracks_frame(results)
+    summary = summarise(flight, results, tracks)
+    return DetectResult(
+        flight=flight.name, backend=backend, params=params, frames=results, tracks=tracks,
+        summary=summary, world=flight.calibration.T_world_left is not None, samples=samples,
+    )
+
+
+def tracks_frame(results: list[FrameResult]) -> pd.DataFrame:
+    """The contract's tracks.csv table: one row per frame, empty cells where unknown.
+
+    Parameters
+    ----------
+    results : list of FrameResult
+
+    Returns
+    -------
+    DataFrame
+        Columns :data:`TRACK_COLUMNS`.
+    """
+    nan = np.nan
+    rows = []
+    for r in results:
+        lu = r.uv_left if r.uv_left is not None else (nan, nan)
+        ru = r.uv_right if r.uv_right is not None else (nan, nan)
+        X = r.X_world if r.X_world is not None else (nan, nan, nan)
+        rows.append((
+            r.frame, r.t, r.status, lu[0], lu[1], r.left.r if r.left is not None and r.uv_left else nan,
+            ru[0], ru[1], r.right.r if r.right is not None and r.uv_right else nan, X[0], X[1], X[2],
+        ))
+    return pd.DataFrame(rows, columns=TRACK_COLUMNS)
+
+
+def summarise(flight: Flight, results: list[FrameResult], tracks: pd.DataFrame) -> DetectSummary:
+    """Counts per status, the median residual, errors against truth.csv (where the flight
+    has one) and the RTS tracking error (thesis Table 4; with at least 5 good frames).
+
+    Parameters
+    ----------
+    flight : Flight
+    results : list of FrameResult
+    tracks : DataFrame
+        :func:`tracks_frame` of ``results``.
+
+    Returns
+    -------
+    DetectSummary
+    """
+    ok = [r for r in results if r.ok]
+    failed: dict[str, int] = {}
+    for r in results:
+        if not r.ok:
+            failed[r.status] = failed.get(r.status, 0) + 1
+    s = DetectSummary(
+        frames=len(results), ok=len(ok), failed=failed,
+        median_residual_px=float(np.median([r.residual for r in ok])) if ok else float("nan"),
+        input_problems=[r.message or r.status for r in results if r.status in INPUT_STATUSES],
+    )
+    if flight.truth is not None and ok:
+        err = detection_errors(tracks, flight.truth)
+        if err.size:
+            s.error_median_mm = float(np.median(err) * 1000)
+            s.error_p95_mm = float(np.percentile(err, 95) * 1000)
+    if len(ok) >= 5:
+        good = tracks[tracks.status == "ok"]
+        s.tracking_error_mm = float(tracking_error(good.t.to_numpy(), good[["x", "y", "z"]].to_numpy()) * 1000)
+    return s
+
+
+def detection_errors(tracks: pd.DataFrame, truth: Truth) -> np.ndarray:
+    """Euclidean 3D errors (metres) of the ok frames that truth.csv has, in track order.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        The contract's tracks table (:func:`tracks_frame`).
+    truth : Truth
+        :func:`throwcli.io.tracks.load_truth`'s positions by frame.
+
+    Returns
+    -------
+    ndarray (n,)
+        One error per ok frame that truth.csv has.
+    """
+    ok = tracks[tracks.status == "ok"]
+    true = truth.lookup(ok["frame"].to_numpy())
+    found = np.isfinite(true[:, 0])
+    return np.linalg.norm(ok[["x", "y", "z"]].to_numpy()[found] - true[found], axis=1)
