@@ -130,8 +130,8 @@ def test_ransac_pair(benchmark, frame):
 @pytest.mark.benchmark(group="prediction")
 @pytest.mark.parametrize("observed", [20, 50])
 def test_predict_reference_db(benchmark, db, observed):
-    from throwcli.predict.predictor import Predictor
     from throwcli.config import PredictParams
+    from throwcli.predict.predictor import Predictor
 
     obs = db.trajectory(0)[:observed].copy()
     predictor = Predictor(db, config.DEFAULT_FPS, PredictParams(), exclude=[0])

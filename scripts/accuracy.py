@@ -23,9 +23,9 @@ import numpy as np
 import pandas as pd
 
 from throwcli.config import DetectParams
+from throwcli.detect.flight import detect_flight
 from throwcli.io.atomic import write_csv, write_text
 from throwcli.io.flight import load_flight
-from throwcli.detect.flight import detect_flight
 from throwcli.simulate import simulate
 from throwcli.stages.smoothing import tracking_error
 

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import cv2
+import naive
 import numpy as np
 
-import naive
 from throwcli import config
 
 

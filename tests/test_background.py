@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from naive_canny import naive_subtract
+
 from throwcli.errors import ParameterError
 from throwcli.stages.background import subtract_background
 

@@ -194,10 +194,12 @@ def test_bench_request_errors_name_the_parameter():
     from throwcli.bench.run import BenchRequest
     from throwcli.errors import ParameterError
 
-    cases = ((dict(repeat=0), "repeat"), (dict(warmup=-1), "warmup"), (dict(sweep_repeat=0), "sweep_repeat"),
+    from throwcli.bench.harness import BenchOptions
+
+    cases = ((dict(timing=BenchOptions(repeat=0)), "repeat"), (dict(timing=BenchOptions(warmup=-1)), "warmup"), (dict(sweep_repeat=0), "sweep_repeat"),
              (dict(knn_large_n=0), "knn_large_n"), (dict(cli_wall=-1), "cli_wall"), (dict(fps=(110.0, -1.0)), "fps"),
              (dict(deadline_ms=0.0), "deadline_ms"), (dict(sweeps=("bogus",)), "sweep"), (dict(workers=0), "workers"),
-             (dict(backends=()), "backend"), (dict(backends=("tpu",)), "backend"))
+             (dict(timing=BenchOptions(backends=())), "backend"), (dict(timing=BenchOptions(backends=("tpu",))), "backend"))
     for kw, param in cases:
         with pytest.raises(ParameterError) as e:
             BenchRequest(flights=["unused"], **kw).validate()

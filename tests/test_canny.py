@@ -6,7 +6,6 @@ import cv2
 import numba
 import numpy as np
 import pytest
-
 from naive_canny import (
     naive_auto_thresholds,
     naive_canny,
@@ -17,11 +16,11 @@ from naive_canny import (
     naive_sobel,
     naive_subtract,
 )
+
 from throwcli import config
 from throwcli.errors import ParameterError
 from throwcli.stages import _canny_hysteresis
 from throwcli.stages.background import ForegroundGate, gate_edges_pair, subtract_background
-from throwcli.stages.roi import annulus_gate_pair
 from throwcli.stages.canny import (
     CannyWorkspace,
     auto_thresholds,
@@ -32,6 +31,7 @@ from throwcli.stages.canny import (
     nonmax_suppress,
     sobel,
 )
+from throwcli.stages.roi import annulus_gate_pair
 
 CX, CY = 150.3, 140.7
 AUTO = (config.AUTO_PERCENTILE, config.AUTO_HIGH_FACTOR, config.AUTO_LOW_RATIO,

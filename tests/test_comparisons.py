@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from comparisons import COMPARISONS
 
 CASES = [(stage, impl) for stage, c in COMPARISONS.items() for impl in c.impls]

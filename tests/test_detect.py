@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from throwcli.cli.app import app
 from throwcli.config import DetectParams
 from throwcli.detect.backend import FRAME_BACKENDS
-from throwcli.detect.flight import TRACK_COLUMNS, detect_flight, resolve_params, detection_errors
+from throwcli.detect.flight import TRACK_COLUMNS, detect_flight, detection_errors, resolve_params
 from throwcli.detect.frame import FrameDetector
 from throwcli.errors import ParameterError
 from throwcli.io.flight import load_flight

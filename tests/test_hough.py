@@ -6,7 +6,6 @@ import cv2
 import numba
 import numpy as np
 import pytest
-
 from naive_circles import (
     canny_points,
     circle_pixels_ref,
@@ -15,6 +14,7 @@ from naive_circles import (
     midpoint_circle,
     render_disk,
 )
+
 from throwcli import config
 from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import (

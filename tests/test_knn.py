@@ -3,8 +3,8 @@
 import numba
 import numpy as np
 import pytest
-
 from naive_knn import naive_knn
+
 from throwcli.errors import ParameterError
 from throwcli.io.database import database_from_arrays
 from throwcli.stages.knn import knn_match
@@ -172,3 +172,15 @@ def test_matcher_nothing_to_compare():
         m.match(np.full((4, 3), np.nan))
     with pytest.raises(ValueError):
         m.match(np.zeros((1, 3)))
+
+
+def test_serial_and_parallel_twins_have_separate_cache_entries():
+    """One body, two kernels: distinct function objects and names, so Numba's cache index
+    (keyed by name and line, not by compile options, numba issue 6845) cannot mix them up."""
+    from throwcli.stages import knn as K
+
+    for ser, par in ((K._pass1_serial, K._pass1_parallel), (K._pass2_serial, K._pass2_parallel)):
+        assert ser.py_func.__code__ is par.py_func.__code__  # one body
+        assert ser.py_func is not par.py_func
+        assert ser.py_func.__qualname__ != par.py_func.__qualname__
+        assert not ser.targetoptions.get("parallel") and par.targetoptions.get("parallel")

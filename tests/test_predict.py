@@ -6,14 +6,14 @@ import pytest
 from typer.testing import CliRunner
 
 from throwcli.cli.app import app
+from throwcli.config import PredictParams
+from throwcli.errors import ParameterError
 from throwcli.io.database import database_from_arrays
 from throwcli.io.tracks import Observation, load_observation
-from throwcli.errors import ParameterError
 from throwcli.predict.catchzone import catch_zone_entry
 from throwcli.predict.kernels import extension, refine_alignment
 from throwcli.predict.predictor import Predictor, knn_predict
 from throwcli.predict.progressive import predict_progressive
-from throwcli.config import PredictParams
 from throwcli.predict.weights import weights_for
 from throwcli.stages.knn import knn_match
 

@@ -7,7 +7,6 @@ import math
 import numba
 import numpy as np
 import pytest
-
 from naive_circles import (
     canny_points,
     circumcircle_ref,
@@ -17,6 +16,7 @@ from naive_circles import (
     reference_u64,
     render_disk,
 )
+
 from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import circle_pixels
 from throwcli.stages.fit import fit_circle, kasa_fit, refine_circle

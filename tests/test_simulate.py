@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import tomllib
 
+import naive_simulate as naive
 import numba
 import numpy as np
 import pandas as pd
 import pytest
 
 from throwcli.io.calibration import load_calibration
-from throwcli.simulate import flight_rng, make_reference_db, simulate
-from throwcli.simulate import physics, render
+from throwcli.simulate import flight_rng, make_reference_db, physics, render, simulate
 from throwcli.simulate.flight import (
     SUBIMAGE,
     build_scene_cache,
@@ -20,8 +20,6 @@ from throwcli.simulate.flight import (
     render_frame,
 )
 from throwcli.simulate.rig import FPS, IMAGE_SIZE, build_rig
-
-import naive_simulate as naive
 
 TINY = 4  # frames per test flight
 

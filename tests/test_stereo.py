@@ -10,8 +10,8 @@ from typer.testing import CliRunner
 
 from throwcli.camera import Camera, StereoCalibration
 from throwcli.cli.app import app
-from throwcli.io.calibration import save_bouguet_mat, save_calibration
 from throwcli.errors import ParameterError
+from throwcli.io.calibration import save_bouguet_mat, save_calibration
 from throwcli.stages import opencv_ref
 from throwcli.stages.stereo import StereoPoint, StereoRig, sphere_outline_centre, triangulate
 

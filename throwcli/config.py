@@ -45,7 +45,7 @@ CUDA_THREADS_PER_BLOCK: int = _env_int("THROWCLI_CUDA_THREADS_PER_BLOCK", 256)
 #: Default backend for `--backend auto` resolution override (auto|cpu|cuda|opencv).
 DEFAULT_BACKEND: str = os.environ.get("THROWCLI_BACKEND", "auto")
 
-# --- cuda (stages/*_cuda.py, detect_cuda.py) ----------------------------------------------
+# --- cuda (stages/*_cuda.py, detect/cuda.py) ----------------------------------------------
 #: Hough maximum search on the GPU (thesis 3.6.4): "global" (atomic max) or "shared" (reduction).
 CUDA_HOUGH_MAX_SEARCH: str = os.environ.get("THROWCLI_CUDA_HOUGH_MAX_SEARCH", "shared")
 #: RANSAC generator on the GPU: "counter" (the CPU's, exactly equal) or "xoroshiro".

@@ -47,13 +47,12 @@ import pandas as pd
 
 from throwcli import config
 from throwcli.backends import resolve_backend
-from throwcli.config import DetectParams
+from throwcli.config import DetectParams, PredictParams
 from throwcli.detect.flight import resolve_params
 from throwcli.detect.frame import FrameDetector
 from throwcli.errors import InputError, ParameterError
 from throwcli.io.flight import Flight, load_flight
 from throwcli.predict.predictor import Predictor
-from throwcli.config import PredictParams
 from throwcli.stages import opencv_ref
 from throwcli.stages.background import subtract_background
 from throwcli.stages.canny import CannyWorkspace, canny, gaussian3, hysteresis, nonmax_suppress, sobel

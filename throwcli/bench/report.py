@@ -419,7 +419,7 @@ def build_report(dirs, out: Path, figures: Path | None = None) -> tuple[Path, in
         parts.append("\n### Real-time analysis (thesis 2.4.1, 4.3)\n")
         parts.append("Each repeat's per-frame `total` latencies are replayed as frames arriving every 1/fps; a frame misses when it "
                      "is not done one period after its arrival; the buffer depth is the most frames held at an arrival "
-                     "(1: no frame ever waits). Definitions in `throwcli/realtime.py`.\n\n")
+                     "(1: no frame ever waits). Definitions in `throwcli/bench/realtime.py`.\n\n")
         parts.append(_realtime(b))
         parts.append(_replay_per_frame_stats(b))
         parts.append(f"\nThesis: the largest average of {THESIS['total_avg_ms']} ms allows {THESIS['fps_from_avg']} fps by eq. 2.4.1; "

@@ -35,12 +35,11 @@ from throwcli.bench.sweeps import (
     sweep_worst_case,
 )
 from throwcli.bench.throughput import Throughput, detect_wall, throughput
-from throwcli.config import DetectParams
+from throwcli.config import DetectParams, PredictParams
 from throwcli.detect.flight import resolve_params
 from throwcli.errors import ParameterError
 from throwcli.io.atomic import write_csv, write_json
 from throwcli.io.database import load_database
-from throwcli.config import PredictParams
 
 #: ``progress(label)`` -> a context manager whose value is a ``callback(done, total)`` or None
 ProgressFactory = Callable[[str], ContextManager]
@@ -56,14 +55,9 @@ class BenchRequest:
         Flight folders.
     out : Path, optional
         Output folder (default ``results/bench/<flight name>/``, or ``.../flights/`` for several).
-    repeat, warmup : int
-        Recorded and unrecorded passes over each flight.
-    backends : tuple of str
-        ``cpu``, ``cuda`` or ``auto``; ``opencv`` adds the OpenCV reference.
-    opencv, components, substeps : bool
-        See :class:`~throwcli.bench.harness.BenchOptions`.
-    params : DetectParams
-    predict : PredictParams
+    timing : BenchOptions
+        What the latency harness times (repeats, warm-up, backends, OpenCV, components,
+        substeps, detection and prediction parameters): :class:`~throwcli.bench.harness.BenchOptions`.
     db : Path, optional
         Reference database; without it the prediction is not timed.
     fps : tuple of float
@@ -83,14 +77,7 @@ class BenchRequest:
 
     flights: list
     out: Path | None = None
-    repeat: int = 100
-    warmup: int = 1
-    backends: tuple[str, ...] = ("cpu",)
-    opencv: bool = True
-    components: bool = True
-    substeps: bool = False
-    params: DetectParams = field(default_factory=lambda: DetectParams(threshold_mode="default", backend="cpu"))
-    predict: PredictParams = field(default_factory=PredictParams)
+    timing: BenchOptions = field(default_factory=BenchOptions)
     db: Path | None = None
     fps: tuple[float, ...] = RT.REPLAY_FPS
     deadline_ms: float | None = None
@@ -108,7 +95,7 @@ class BenchRequest:
         (an unavailable backend included), before anything is loaded."""
         if not self.flights:
             raise ParameterError("flights", "needs at least one flight")
-        self.options().validate()
+        self.timing.validate()
         for name in ("sweep_repeat", "sweep_stride", "knn_large_n"):
             if getattr(self, name) < 1:
                 raise ParameterError(name, f"must be at least 1; got {getattr(self, name)}")
@@ -125,17 +112,12 @@ class BenchRequest:
             raise ParameterError("workers", f"must be at least 1; got {self.workers}")
         if self.replays is not None and self.replays < 1:
             raise ParameterError("replays", f"must be at least 1; got {self.replays}")
-        if not self.backends:
+        if not self.timing.backends:
             raise ParameterError("backend", "needs at least one backend")
-        self.predict.validate()
-        for b in self.backends:
+        (self.timing.predict or PredictParams()).validate()
+        for b in self.timing.backends:
             resolve_backend(b)
         return self
-
-    def options(self) -> BenchOptions:
-        """The latency harness's share of the request."""
-        return BenchOptions(repeat=self.repeat, warmup=self.warmup, backends=tuple(self.backends), opencv=self.opencv,
-                            components=self.components, substeps=self.substeps, params=self.params, predict=self.predict)
 
 
 @dataclass
@@ -215,7 +197,7 @@ def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, no
     out_dir = Path(request.out) if request.out is not None else Path("results") / "bench" / (ffs[0].flight.name if len(ffs) == 1 else "flights")
 
     with progress("bench") as bar:
-        result = bench_flights(ffs, request.options(), db=database, progress=bar)
+        result = bench_flights(ffs, request.timing, db=database, progress=bar)
     timings = result.timings
     summary = summarise(timings)
     ratio = ratios(summary) if "opencv" in result.backends else ratios(summary.iloc[0:0])
@@ -227,13 +209,13 @@ def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, no
     rates = RT.rates(seqs)
     written += [write_csv(replays_df, out_dir / "realtime.csv"), write_csv(RT.rates_frame(rates), out_dir / "rates.csv")]
 
-    pp = request.params
-    pr = request.predict
+    pp = request.timing.params
+    pr = request.timing.predict or PredictParams()
     meta = {
         "machine": machine_info(),
         "flights": [str(ff.flight.path) for ff in ffs],
         "frames": {ff.flight.name: len(ff.frames) for ff in ffs},
-        "repeat": request.repeat, "warmup": request.warmup, "backends": result.backends, "primary": primary,
+        "repeat": request.timing.repeat, "warmup": request.timing.warmup, "backends": result.backends, "primary": primary,
         "detector": pp.detector, "trials": pp.trials, "background": pp.background,
         "database": None if database is None else {"path": str(request.db), "trajectories": database.n_trajectories},
         "predict": {"k": pr.k, "mode": pr.mode, "out_of_range_pct": pr.out_of_range_pct, "min_observed": pr.min_observed},

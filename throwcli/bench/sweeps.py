@@ -19,10 +19,9 @@ import pandas as pd
 
 from throwcli import config
 from throwcli.bench.harness import FlightFrames, FrameInfo
-from throwcli.config import DetectParams
+from throwcli.config import DetectParams, PredictParams
 from throwcli.io.database import ReferenceDB
 from throwcli.predict.predictor import Predictor
-from throwcli.config import PredictParams
 from throwcli.simulate import DB_MAX_LEN, DB_MIN_LEN
 from throwcli.simulate.physics import sample_launch, simulate_trajectory
 from throwcli.stages.background import subtract_background

@@ -19,10 +19,9 @@ from dataclasses import asdict, dataclass
 import pandas as pd
 
 from throwcli.bench.harness import Runner, load_frames
-from throwcli.config import DetectParams
+from throwcli.config import DetectParams, PredictParams
 from throwcli.errors import ParameterError
 from throwcli.io.database import load_database
-from throwcli.config import PredictParams
 
 
 @dataclass

@@ -73,9 +73,10 @@ def bench_cmd(
     side with OpenCV; write timings.csv, summary.csv, ratios.csv, realtime.csv, rates.csv, plots."""
     from dataclasses import replace
 
+    from throwcli.bench.harness import BenchOptions
     from throwcli.bench.run import BenchRequest, run_bench
-    from throwcli.plots.bench import write_bench_plots
     from throwcli.config import PredictParams
+    from throwcli.plots.bench import write_bench_plots
 
     backends = tuple(choice(b, BENCH_BACKENDS, "--backend") for b in backend.split(",") if b.strip())
     params = DetectParams(
@@ -86,9 +87,10 @@ def bench_cmd(
     )
     pparams = PredictParams() if min_observed is None else replace(PredictParams(), min_observed=min_observed)
     db_path = (db if db is not None else (DEFAULT_DB if DEFAULT_DB.is_file() else None)) if predict else None
+    timing = BenchOptions(repeat=repeat, warmup=warmup, backends=backends, opencv=opencv, components=components,
+                          substeps=substeps, params=params, predict=pparams)
     request = BenchRequest(
-        flights=list(flights), out=out, repeat=repeat, warmup=warmup, backends=backends, opencv=opencv,
-        components=components, substeps=substeps, params=params, predict=pparams, db=db_path,
+        flights=list(flights), out=out, timing=timing, db=db_path,
         fps=tuple(parse_fps(fps)), deadline_ms=deadline_ms, sweeps=tuple(_parse_sweeps(sweep, sweeps)),
         sweep_repeat=sweep_repeat, sweep_stride=sweep_stride, knn_large_n=knn_large_n,
         throughput=throughput, workers=workers, replays=replays, cli_wall=cli_wall,

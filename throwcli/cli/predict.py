@@ -75,12 +75,12 @@ def predict_cmd(
     plots: bool = typer.Option(False, "--plots", help="Write PNG plots."),
 ) -> None:
     """Predict the rest of a flight after every observed frame count, from the k best reference throws."""
+    from throwcli.config import PredictParams
     from throwcli.io.atomic import write_csv
     from throwcli.io.database import load_database
     from throwcli.io.tracks import load_truth
     from throwcli.predict.progressive import predict_progressive
     from throwcli.predict.tables import prediction_errors, result_tables
-    from throwcli.config import PredictParams
 
     mode = choice(mode, config.KNN_MODES, "--mode")
     resample = choice(resample, config.DB_RESAMPLES, "--resample")

@@ -96,6 +96,28 @@ class FrameImpl:
         """Alternative circles per image for stereo-consistent acquisition (None: not offered)."""
         return None
 
+    def stage_frame(self, left, right, offl, offr, th) -> tuple[bool, bool]:
+        """Copy one frame's images, offsets and fixed thresholds into the stereo buffers
+        (``self.stack``, which each backend allocates in its own memory).
+
+        Returns
+        -------
+        auto : bool
+            True when the thresholds are automatic (``th`` is None).
+        gate : bool
+            True when the foreground gate runs (backgrounds known, mode gate or subtract-gate).
+        """
+        self.stack[0] = left
+        self.stack[1] = right
+        self.offsets[0] = offl
+        self.offsets[1] = offr
+        auto = th is None
+        if not auto:
+            self.lows[:] = th[0]
+            self.highs[:] = th[1]
+        gate = self.setup.backgrounds is not None and self.params.background_mode in ("gate", "subtract-gate")
+        return auto, gate
+
     def triangulate(self, ul: float, vl: float, ur: float, vr: float) -> StereoPoint:
         """Triangulate one pair of distorted full-frame pixels with the flight's rig."""
         s = self.setup

@@ -14,6 +14,7 @@ import numpy as np
 
 from throwcli import config
 from throwcli.detect.base import FrameImpl, FrameSetup, frame_seed
+from throwcli.stages.background import ForegroundGate
 
 
 class CpuImpl(FrameImpl):
@@ -47,24 +48,16 @@ class CpuImpl(FrameImpl):
         from throwcli.stages.canny import edges_pair
 
         t0 = time.perf_counter_ns()
-        self.stack[0] = left
-        self.stack[1] = right
-        self.offsets[0] = offl
-        self.offsets[1] = offr
-        auto = th is None
-        if not auto:
-            self.lows[:] = th[0]
-            self.highs[:] = th[1]
+        auto, gate = self.stage_frame(left, right, offl, offr, th)
         t1 = time.perf_counter_ns()
         bgs = self.setup.backgrounds
         mode = self.params.background_mode
-        gate = bgs is not None and mode in ("gate", "subtract-gate")
         # the foreground gate and the annulus run per image inside Canny's parallel region
         # (the same kernels, in the same order, as gate_edges_pair then annulus_gate_pair)
         edges, points, npts = edges_pair(
             self.stack, None if mode == "gate" else bgs, self.offsets, self.lows, self.highs, auto, self.ws,
             auto_params=self.gate_auto if mode == "gate" and bgs is not None else None,
-            gate=(bgs, self.offsets, config.GATE_TAU, config.GATE_BAND_PX, self.masks) if gate else None,
+            gate=ForegroundGate(bgs, self.offsets, config.GATE_TAU, config.GATE_BAND_PX, self.masks) if gate else None,
             annulus=gates,
         )
         lows, highs = self.ws.used[:2, 0], self.ws.used[:2, 1]

@@ -53,18 +53,10 @@ class CudaImpl(FrameImpl):
         from throwcli.stages.canny_cuda import run_pair_device
 
         t0 = time.perf_counter_ns()
-        self.stack[0] = left
-        self.stack[1] = right
-        self.offsets[0] = offl
-        self.offsets[1] = offr
-        auto = th is None
-        if not auto:
-            self.lows[:] = th[0]
-            self.highs[:] = th[1]
+        auto, gate = self.stage_frame(left, right, offl, offr, th)
         t1 = time.perf_counter_ns()
         bgs = self.setup.backgrounds
         mode = self.params.background_mode
-        gate = bgs is not None and mode in ("gate", "subtract-gate")
         # gate mode: the CPU's lower automatic thresholds (clutter is gated away afterwards)
         gate_auto = config.gate_auto_params()
         run_pair_device(self.stack, "resident", self.offsets, self.lows, self.highs, auto, self.ws,

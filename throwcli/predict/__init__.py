@@ -1,7 +1,7 @@
 """The predict wing: k-NN flight prediction from a reference database (thesis 2.2, 3.9).
 
-- ``types.py``: :class:`~throwcli.predict.types.PredictParams` and the results (``Forecast``, ``Prediction``,
-  ``ProgressiveResult``, ``Intercept``);
+- ``types.py``: the results (``Forecast``, ``Prediction``,
+  ``ProgressiveResult``, ``Intercept``); the options are :class:`throwcli.config.PredictParams`;
 - ``weights.py``: the k matches' weights (eqs. 2.2.13-2.2.15);
 - ``kernels.py``: the Numba kernels (reference continuation, sub-frame alignment, weighted sum);
 - ``predictor.py``: :class:`~throwcli.predict.predictor.Predictor` (built once per database, ``prepare()``, ``query()``) on

@@ -39,6 +39,7 @@ import numpy as np
 import pandas as pd
 
 from throwcli import config
+from throwcli.config import PredictParams
 from throwcli.errors import InputError
 from throwcli.io.atomic import write_csv
 from throwcli.io.database import ReferenceDB, load_database
@@ -47,7 +48,6 @@ from throwcli.io.tracks import load_observation, load_truth
 from throwcli.predict.baselines import BASELINES, baseline_predict
 from throwcli.predict.catchzone import catch_zone_entry, interpolate_path
 from throwcli.predict.predictor import Predictor
-from throwcli.config import PredictParams
 
 
 @dataclass(frozen=True)

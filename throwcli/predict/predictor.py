@@ -24,10 +24,10 @@ from __future__ import annotations
 import numpy as np
 
 from throwcli import config
+from throwcli.config import PredictParams
 from throwcli.io.database import ReferenceDB
 from throwcli.predict.baselines import drag_predict
 from throwcli.predict.kernels import predict_rows, refine_alignment, window_paths
-from throwcli.config import PredictParams
 from throwcli.predict.types import Forecast
 from throwcli.predict.weights import fit_weights, weights_for
 from throwcli.stages.knn import KnnMatcher, check_observed

@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
+from throwcli.config import PredictParams
 from throwcli.io.database import ReferenceDB
 from throwcli.io.tracks import Observation
 from throwcli.predict.catchzone import catch_zone_entry
 from throwcli.predict.predictor import Predictor
-from throwcli.config import PredictParams
 from throwcli.predict.types import Prediction, ProgressiveResult
 
 

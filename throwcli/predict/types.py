@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from throwcli import config
+from throwcli.config import PredictParams
 from throwcli.io.tracks import Observation
 from throwcli.stages.knn import Matches
 

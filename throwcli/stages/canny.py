@@ -47,6 +47,8 @@ See docs/canny.md for the measured agreement with OpenCV and timings.
 
 from __future__ import annotations
 
+import functools
+
 import math
 from dataclasses import dataclass
 
@@ -209,19 +211,16 @@ def check_auto_params(percentile, factor, ratio, floor, noise_factor) -> np.ndar
     return p
 
 
-_AUTO_CACHE: dict = {}
+@functools.lru_cache(maxsize=64)
+def _auto_params_for(key: tuple[float, ...]) -> np.ndarray:
+    return check_auto_params(*key)
 
 
 def _auto_params_cached(values) -> np.ndarray:
     """:func:`check_auto_params` memoised on the values (the per-frame path validates a
-    tuple once per flight, not every frame); the array is shared: callers must not modify it."""
-    key = tuple(float(v) for v in values)
-    p = _AUTO_CACHE.get(key)
-    if p is None:
-        if len(_AUTO_CACHE) > 64:
-            _AUTO_CACHE.clear()
-        p = _AUTO_CACHE[key] = check_auto_params(*key)
-    return p
+    tuple once per flight, not every frame); the array is shared: callers must not modify it
+    (it stays writable so that the kernels see one array type)."""
+    return _auto_params_for(tuple(float(v) for v in values))
 
 
 def default_auto_params() -> np.ndarray:

@@ -44,6 +44,7 @@ less. The centroid bound is used only when every observed element is finite.
 
 from __future__ import annotations
 
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -284,21 +285,27 @@ def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out,
     best_n[t] = bn
 
 
-@njit(cache=True, fastmath=config.FASTMATH)
-def _pass1_serial(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, ub, lbmin):
-    """Pass 1 of the k-NN search (thesis 3.9.1/3.9.2), one trajectory after the other."""
-    off = 1 if deltas else 0
-    for t in range(db.shape[0]):
-        if active[t] == 0:
-            ub[t] = np.inf
-            lbmin[t] = np.inf
-            continue
-        _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin)
+def _twins(fn):
+    """A serial and a ``parallel=True`` kernel from one Python body (its ``prange`` is a plain
+    ``range`` in the serial one).
+
+    Numba's cache index is keyed by a function's qualified name and line, not by its compile
+    options (numba issue 6845): two dispatchers of one function object would overwrite each
+    other's cache entries and load the wrong variant. Each twin therefore gets its own copy of
+    the function under its own name, and so its own cache files.
+    """
+    out = []
+    for suffix, parallel in (("serial", False), ("parallel", True)):
+        f = types.FunctionType(fn.__code__, fn.__globals__, f"{fn.__name__}_{suffix}", fn.__defaults__, fn.__closure__)
+        f.__qualname__ = f"{fn.__qualname__}_{suffix}"
+        f.__doc__ = fn.__doc__
+        out.append(njit(cache=True, parallel=parallel, fastmath=config.FASTMATH)(f))
+    return tuple(out)
 
 
-@njit(cache=True, parallel=True, fastmath=config.FASTMATH)
-def _pass1_parallel(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, ub, lbmin):
-    """Pass 1 of the k-NN search, parallel over trajectories (each writes only its own slots)."""
+def _pass1(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, ub, lbmin):
+    """Pass 1 of the k-NN search (thesis 3.9.1/3.9.2) over every trajectory: the bounds
+    (each trajectory writes only its own slots, so the parallel twin has no race)."""
     off = 1 if deltas else 0
     for t in prange(db.shape[0]):
         if active[t] == 0:
@@ -308,23 +315,9 @@ def _pass1_parallel(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas
         _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin)
 
 
-@njit(cache=True, fastmath=config.FASTMATH)
-def _pass2_serial(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, best_d, best_s, best_n):
-    """Pass 2 of the k-NN search (thesis 3.9.1/3.9.2), one trajectory after the other."""
-    off = 1 if deltas else 0
-    up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
-    for t in range(db.shape[0]):
-        if active[t] == 0 or lbmin[t] > up_cut:
-            best_d[t] = np.inf
-            best_s[t] = 0
-            best_n[t] = 0
-            continue
-        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n)
-
-
-@njit(cache=True, parallel=True, fastmath=config.FASTMATH)
-def _pass2_parallel(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, best_d, best_s, best_n):
-    """Pass 2 of the k-NN search, parallel over trajectories (each writes only its own slots)."""
+def _pass2(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, best_d, best_s, best_n):
+    """Pass 2 of the k-NN search (thesis 3.9.1/3.9.2): each trajectory's best shift, skipping
+    trajectories whose lower bound cannot beat the upper bound (own slots only, as pass 1)."""
     off = 1 if deltas else 0
     up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
     for t in prange(db.shape[0]):
@@ -334,6 +327,10 @@ def _pass2_parallel(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas
             best_n[t] = 0
             continue
         _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n)
+
+
+_pass1_serial, _pass1_parallel = _twins(_pass1)
+_pass2_serial, _pass2_parallel = _twins(_pass2)
 
 
 @njit(cache=True)

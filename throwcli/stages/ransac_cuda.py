@@ -24,7 +24,6 @@ draws differ from the CPU's, so only the counter-based default is exactly equal.
 
 from __future__ import annotations
 
-
 import numpy as np
 from numba import cuda
 from numba.cuda.random import create_xoroshiro128p_states, xoroshiro128p_uniform_float64
