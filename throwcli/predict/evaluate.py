@@ -62,7 +62,7 @@ class Method:
 def default_methods() -> dict[str, Method]:
     """The evaluated methods by name (see the module docstring)."""
     out: dict[str, Method] = {}
-    for mode in ("positions", "deltas"):
+    for mode in config.KNN_MODES:
         for k in (1, 3, 5):
             for weighted in (False, True):
                 if k == 1 and weighted:
