@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import subprocess
 import sys
 
@@ -165,3 +166,24 @@ def test_detection_errors_match_a_join_on_frame():
     ref = np.sqrt(((m[["x", "y", "z"]].to_numpy() - m[["x_t", "y_t", "z_t"]].to_numpy()) ** 2).sum(axis=1))
     got = detection_errors(tracks, truth)
     assert got.shape == (3,) and np.allclose(got, ref, rtol=0, atol=1e-15)
+
+
+def test_physics_check_flags_a_wrong_frame_rate(tmp_path):
+    """A flight.toml fps twice the cameras' makes the track fall at 4 g: a warning naming the
+    frame rate, and exit 3 under --strict; the true rate passes."""
+    import shutil
+
+    src = Path(__file__).resolve().parents[1] / "flights" / "sample_plain"
+    fl = tmp_path / "fl"
+    shutil.copytree(src, fl)
+    runner = CliRunner()
+    res = runner.invoke(app, ["detect", str(fl), "--out", str(tmp_path / "a"), "--strict"])
+    assert res.exit_code == 0, res.output
+    assert "physics check" in res.output and "ok:" in res.output
+    toml = (fl / "flight.toml").read_text()
+    (fl / "flight.toml").write_text(toml.replace("fps = 110.0", "fps = 220.0"))
+    res = runner.invoke(app, ["detect", str(fl), "--out", str(tmp_path / "b")])
+    assert res.exit_code == 0
+    assert "warning:" in res.stderr and "physics check" in res.stderr and "fps" in res.stderr
+    res = runner.invoke(app, ["detect", str(fl), "--out", str(tmp_path / "c"), "--strict"])
+    assert res.exit_code == 3 and "error:" in res.stderr and "physics check" in res.stderr

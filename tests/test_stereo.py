@@ -166,3 +166,16 @@ def test_triangulate_command_bad_rows(tmp_path, rig):
     r = CliRunner().invoke(app, ["triangulate", str(path), str(px)])
     assert r.exit_code == 3
     assert f"{px}: line 3: empty cell in column 'left_v'" in r.stderr
+
+
+def test_degenerate_input_gives_nan_not_an_exception(rig):
+    """Numba raises ZeroDivisionError / LinAlgError where NumPy would give inf or NaN: the
+    kernels guard their divisions, so a point without a position is NaN, never a crash."""
+    tri = triangulate(rig, [[np.nan, 400.0], [1000.0, 400.0]], [[900.0, 400.0], [900.0, 400.0]])
+    assert np.isnan(tri.X_left[0]).all() and np.isfinite(tri.X_left[1]).all()
+    assert np.isnan(rig.left.project(np.array([[0.1, 0.2, 0.0]]))).all()  # in the camera plane
+    huge = StereoCalibration(rig.image_size, rig.left, rig.right, rig.R, np.array([1e300, 0.0, 0.0]))
+    assert np.isnan(triangulate(huge, [[1000.0, 400.0]], [[900.0, 400.0]]).X_left).all()
+    pole = Camera(rig.left.K, np.array([0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0]))  # 1 + k4 r^2 = 0 at r = 1
+    assert np.isnan(pole.project(np.array([[1.0, 0.0, 1.0]]))).all()
+    pole.undistort(np.array([[2424.0, 400.0]]))  # the inverse's pole: no exception

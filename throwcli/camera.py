@@ -84,6 +84,26 @@ class Camera:
         _undistort_points(uv, self.K, self.dist14, self.tilt, self.tilt_inv, out)
         return out
 
+    def round_trip_error(self, uv: np.ndarray) -> np.ndarray:
+        """How far pixels land from themselves after undistortion and projection.
+
+        Parameters
+        ----------
+        uv : (n, 2) array_like
+            Distorted pixels.
+
+        Returns
+        -------
+        (n,) float64
+            Largest coordinate error per pixel, px: ~1e-12 where the lens model is
+            invertible, large (or NaN) where no undistorted ray maps onto the pixel.
+        """
+        uv = np.ascontiguousarray(np.atleast_2d(uv), dtype=np.float64)
+        xy = self.undistort(uv)
+        rays = np.column_stack([xy, np.ones(len(xy))])
+        with np.errstate(invalid="ignore", over="ignore"):
+            return np.abs(self.project(rays) - uv).max(axis=1)
+
 
 @dataclass
 class StereoCalibration:
@@ -153,7 +173,10 @@ def _distort(x, y, d, tilt):
     a2 = r2 + 2.0 * x * x
     a3 = r2 + 2.0 * y * y
     cdist = 1.0 + d[0] * r2 + d[1] * r4 + d[4] * r6
-    icdist2 = 1.0 / (1.0 + d[5] * r2 + d[6] * r4 + d[7] * r6)
+    den = 1.0 + d[5] * r2 + d[6] * r4 + d[7] * r6
+    if den == 0.0:  # the rational model's pole: no image (a ZeroDivisionError in Numba)
+        return np.nan, np.nan
+    icdist2 = 1.0 / den
     xd0 = x * cdist * icdist2 + d[2] * a1 + d[3] * a2 + d[8] * r2 + d[9] * r4
     yd0 = y * cdist * icdist2 + d[2] * a3 + d[3] * a1 + d[10] * r2 + d[11] * r4
     vx = tilt[0, 0] * xd0 + tilt[0, 1] * yd0 + tilt[0, 2]
@@ -187,6 +210,8 @@ def project_point(X0, X1, X2, K, d, tilt):
         Distorted pixel coordinates.
     """
     z = X2
+    if z == 0.0:  # a point in the camera's plane has no image
+        return np.nan, np.nan
     x = X0 / z
     y = X1 / z
     xd, yd = _distort(x, y, d, tilt)
@@ -240,7 +265,8 @@ def undistort_point(u, v, K, d, tilt, tilt_inv):
     y = y0
     for _ in range(20):
         r2 = x * x + y * y
-        icdist = (1.0 + ((d[7] * r2 + d[6]) * r2 + d[5]) * r2) / (1.0 + ((d[4] * r2 + d[1]) * r2 + d[0]) * r2)
+        den = 1.0 + ((d[4] * r2 + d[1]) * r2 + d[0]) * r2
+        icdist = (1.0 + ((d[7] * r2 + d[6]) * r2 + d[5]) * r2) / den if den != 0.0 else -1.0
         if icdist < 0.0:
             x = x0
             y = y0

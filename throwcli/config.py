@@ -89,12 +89,45 @@ TRIANGULATION_METHODS: tuple[str, ...] = ("dlt", "midpoint")
 KNN_MODES: tuple[str, ...] = ("positions", "deltas")
 DB_RESAMPLES: tuple[str, ...] = ("linear", "cubic")
 
+# --- Command limits: the largest counts bench and simulate accept (exit 2 beyond) ----------
+#: bench --repeat (the thesis used 1000) and --warmup
+BENCH_MAX_REPEAT: int = 100_000
+BENCH_MAX_WARMUP: int = 1000
+#: bench --workers (each worker process holds all flights in memory) and --replays
+BENCH_MAX_WORKERS: int = 256
+BENCH_MAX_REPLAYS: int = 10_000
+#: bench --sweep-repeat (repeats per point of a sweep)
+BENCH_MAX_SWEEP_REPEAT: int = 1000
+#: bench --knn-large-n (trajectories held in memory by the large k-NN sweep, ~2 KB each)
+BENCH_MAX_KNN_LARGE_N: int = 500_000
+#: bench --cli-wall (fresh `throwcli detect` processes timed)
+BENCH_MAX_CLI_WALL: int = 1000
+#: simulate --flights, --db-size (a database the loader accepts) and --max-frames
+SIMULATE_MAX_FLIGHTS: int = 1000
+SIMULATE_MAX_DB_SIZE: int = 20_000
+SIMULATE_MAX_FRAMES: int = 1000
+
 
 # ============================== detection ==============================
 
 # --- Scene -----------------------------------------------------------------------------
 DEFAULT_CALIBRATION_NAME: str = "calibration.yaml"
 SUBIMAGE_SIZE: int = 300
+#: largest width or height (px) a calibration's image size or an image file may declare:
+#: checked before anything is allocated, so a few bytes cannot ask for gigabytes
+MAX_IMAGE_SIDE_PX: int = 16384
+#: largest pixel count an image file may declare (64 Mpx: 256 MB decoded as 32-bit colour);
+#: OpenCV's own OPENCV_IO_MAX_IMAGE_WIDTH/HEIGHT/PIXELS are set to these bounds
+MAX_IMAGE_PIXELS: int = 1 << 26
+#: smallest subimage width and height (px) detection works on (Canny's 3x3 stencils)
+MIN_SUBIMAGE_PX: int = 3
+#: frame numbers (file stems, offsets.csv) run from 0 to this
+MAX_FRAME_NUMBER: int = 999_999_999
+#: flight.toml ``frames`` may add at most this many frames that have neither an image nor an
+#: offsets row (each gets a status row and an error; a typo must not ask for millions)
+MAX_MISSING_FRAMES: int = 1000
+#: frame rates (fps) flight.toml may declare (detection; prediction works within PREDICT_FPS_RANGE)
+FPS_RANGE: tuple[float, float] = (1.0, 1.0e6)
 
 # --- Background (thesis 3.4 and beyond) -----------------------------------------------------
 #: ``subtract``: thesis eq. 3.4.1, Canny on max(0, frame - background);
@@ -174,6 +207,8 @@ CIRCLE_DRAW: str = "pythagoras"
 
 # --- RANSAC (thesis 3.7) -----------------------------------------------------------------
 RANSAC_TRIALS: int = 1024
+#: most RANSAC trials per image (the workspace holds a few numbers per trial)
+RANSAC_MAX_TRIALS: int = 65536
 RANSAC_INLIER_TOL_PX: float = 1.0
 RANSAC_SEED: int = 0
 RANSAC_REFINE_ITERS: int = 8
@@ -255,6 +290,25 @@ RTS_PRIOR_STD: tuple[float, float, float] = (1.0, 10.0, 30.0)
 EVAL_OBSERVED: tuple[int, ...] = (10, 15, 20, 30)
 EVAL_MAX_QUERIES: int = 30
 
+# --- Plausibility bounds of the prediction's inputs (io.tracks, io.database, PredictParams) ---
+#: Checked before anything is allocated, so that one absurd cell cannot ask for gigabytes and
+#: a unit error is reported rather than predicted from.
+#: Frame rates (fps) prediction works at (``--fps``, a track's or a database's own rate, a
+#: flight's): the horizon and the resampled database grow with the rate.
+PREDICT_FPS_RANGE: tuple[float, float] = (1.0, 1000.0)
+#: The longest flight (s): a track's span from its first to its last position, and a reference
+#: trajectory's ``t`` span (a thrown ball is in the air for about a second).
+MAX_FLIGHT_S: float = 10.0
+#: Most frames of a track's grid (first to last frame with a position, 9 s at 110 fps): the
+#: progressive prediction's output grows with the square of it.
+MAX_TRACK_FRAMES: int = 1000
+#: Largest plausible |x|, |y|, |z| (world metres) of a track, a truth, a database position or
+#: the catch-zone centre; beyond it the file has the wrong units or is corrupt.
+MAX_POSITION_M: float = 1000.0
+#: Most positions of a loaded database after resampling and padding to the longest trajectory
+#: (trajectories x longest; 24 bytes each, held about three times: 360 MB).
+DB_MAX_POSITIONS: int = 5_000_000
+
 
 @dataclass
 class PredictParams:
@@ -279,24 +333,67 @@ class PredictParams:
     def validate(self) -> "PredictParams":
         """Check the options; returns self.
 
+        Every number must be finite and in range: ``k >= 1``; ``0 <= out_of_range_pct <= 100``;
+        ``2 <= min_observed <=`` :data:`MAX_TRACK_FRAMES`; ``0 <= t_move <=``
+        :data:`MAX_FLIGHT_S`; ``0 < catch_radius`` and every coordinate of ``catch_centre`` and
+        ``z_floor`` within :data:`MAX_POSITION_M`; ``0 < max_horizon_s <=`` :data:`MAX_FLIGHT_S`.
+
         Raises
         ------
         ParameterError
             Naming the first bad option (``mode``, ``k``, ``out_of_range_pct``,
-            ``min_observed``, ``t_move``, ``catch_radius`` or ``catch_centre``).
+            ``min_observed``, ``t_move``, ``catch_radius``, ``catch_centre``, ``z_floor`` or
+            ``max_horizon_s``).
         """
         if self.mode not in KNN_MODES:
             raise ParameterError("mode", f"must be one of {', '.join(KNN_MODES)}; got '{self.mode}'")
-        if self.k < 1:
-            raise ParameterError("k", f"must be at least 1; got {self.k}")
-        if not 0.0 <= self.out_of_range_pct <= 100.0:
-            raise ParameterError("out_of_range_pct", f"must be between 0 and 100; got {self.out_of_range_pct}")
-        if self.min_observed < 2:
-            raise ParameterError("min_observed", f"must be at least 2; got {self.min_observed}")
-        if self.t_move < 0:
-            raise ParameterError("t_move", f"must be >= 0; got {self.t_move}")
-        if not self.catch_radius > 0:
-            raise ParameterError("catch_radius", f"must be positive; got {self.catch_radius}")
-        if len(self.catch_centre) != 3 or not np.all(np.isfinite(self.catch_centre)):
-            raise ParameterError("catch_centre", "needs three finite numbers X,Y,Z")
+        k = self._integer("k", self.k)
+        if k < 1:
+            raise ParameterError("k", f"must be at least 1; got {k}")
+        pct = self._number("out_of_range_pct", self.out_of_range_pct)
+        if not 0.0 <= pct <= 100.0:
+            raise ParameterError("out_of_range_pct", f"must be between 0 and 100; got {pct:g}")
+        n = self._integer("min_observed", self.min_observed)
+        if not 2 <= n <= MAX_TRACK_FRAMES:
+            raise ParameterError("min_observed", f"must be between 2 and {MAX_TRACK_FRAMES} (MAX_TRACK_FRAMES); got {n}")
+        t_move = self._number("t_move", self.t_move)
+        if not 0.0 <= t_move <= MAX_FLIGHT_S:
+            raise ParameterError("t_move", f"must be between 0 and {MAX_FLIGHT_S:g} s (MAX_FLIGHT_S); got {t_move:g}")
+        radius = self._number("catch_radius", self.catch_radius)
+        if not 0.0 < radius <= MAX_POSITION_M:
+            raise ParameterError("catch_radius", f"must be positive and at most {MAX_POSITION_M:g} m (MAX_POSITION_M); got {radius:g}")
+        try:
+            centre = [float(v) for v in self.catch_centre]
+        except (TypeError, ValueError):
+            raise ParameterError("catch_centre", f"needs three finite numbers X,Y,Z; got {self.catch_centre!r}") from None
+        if len(centre) != 3 or not np.all(np.isfinite(centre)) or any(isinstance(v, bool) for v in self.catch_centre):
+            raise ParameterError("catch_centre", f"needs three finite numbers X,Y,Z; got {self.catch_centre!r}")
+        if max(abs(v) for v in centre) > MAX_POSITION_M:
+            raise ParameterError("catch_centre", f"must lie within {MAX_POSITION_M:g} m of the origin on every axis (MAX_POSITION_M); got {tuple(centre)}")
+        z_floor = self._number("z_floor", self.z_floor)
+        if abs(z_floor) > MAX_POSITION_M:
+            raise ParameterError("z_floor", f"must be within {MAX_POSITION_M:g} m (MAX_POSITION_M); got {z_floor:g}")
+        horizon = self._number("max_horizon_s", self.max_horizon_s)
+        if not 0.0 < horizon <= MAX_FLIGHT_S:
+            raise ParameterError("max_horizon_s", f"must be positive and at most {MAX_FLIGHT_S:g} s (MAX_FLIGHT_S); got {horizon:g}")
         return self
+
+    @staticmethod
+    def _number(name: str, value) -> float:
+        """``value`` as a finite float (a bool is not a number), else a ParameterError."""
+        if isinstance(value, (bool, np.bool_)):
+            raise ParameterError(name, f"must be a number; got {value!r}")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParameterError(name, f"must be a number; got {value!r}") from None
+        if not np.isfinite(v):
+            raise ParameterError(name, f"must be a finite number; got {v:g}")
+        return v
+
+    @staticmethod
+    def _integer(name: str, value) -> int:
+        """``value`` as an int (a bool or a float is not), else a ParameterError."""
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise ParameterError(name, f"must be an integer; got {value!r}")
+        return int(value)

@@ -85,11 +85,13 @@ class BenchOptions:
     min_observed: int | None = None  # None -> predict params' min_observed
 
     def validate(self) -> "BenchOptions":
-        """Raise :class:`~throwcli.errors.ParameterError` for a repeat or warm-up out of range."""
-        if self.repeat < 1:
-            raise ParameterError("repeat", f"must be at least 1; got {self.repeat}")
-        if self.warmup < 0:
-            raise ParameterError("warmup", f"must be >= 0; got {self.warmup}")
+        """Raise :class:`~throwcli.errors.ParameterError` for a repeat or warm-up out of range
+        (``1 <= repeat <=`` :data:`~throwcli.config.BENCH_MAX_REPEAT`, ``0 <= warmup <=``
+        :data:`~throwcli.config.BENCH_MAX_WARMUP`)."""
+        if not 1 <= self.repeat <= config.BENCH_MAX_REPEAT:
+            raise ParameterError("repeat", f"must be between 1 and {config.BENCH_MAX_REPEAT} (BENCH_MAX_REPEAT); got {self.repeat}")
+        if not 0 <= self.warmup <= config.BENCH_MAX_WARMUP:
+            raise ParameterError("warmup", f"must be between 0 and {config.BENCH_MAX_WARMUP} (BENCH_MAX_WARMUP); got {self.warmup}")
         return self
 
 
@@ -155,7 +157,7 @@ def load_frames(flight: Flight | str | Path) -> FlightFrames:
         try:
             images.append(fl.load_pair(fr))
         except InputError as exc:
-            skipped[fr] = "unreadable" if "outside" not in exc.problem else "outside_background"
+            skipped[fr] = getattr(exc, "status", "unreadable")
             continue
         frames.append(fr)
     if not frames:

@@ -51,12 +51,12 @@ TARGETS_DOC = {
 
 
 def find_bench_dirs(root: Path) -> list[Path]:
-    """Every folder under ``root`` (itself included) that holds a ``timings.csv``."""
+    """Every folder under ``root`` (itself included) that holds a complete bench run: a
+    ``timings.csv`` and the ``machine.json`` that ``throwcli bench`` writes last."""
     root = Path(root)
     if not root.is_dir():
         return []
-    found = sorted({p.parent for p in root.rglob("timings.csv")})
-    return found
+    return sorted({p.parent for p in root.rglob("timings.csv") if (p.parent / "machine.json").is_file()})
 
 
 class _Bench:

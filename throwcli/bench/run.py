@@ -6,12 +6,17 @@
 the throughput and CLI wall-time measurements (:mod:`throwcli.bench.throughput`) and writes
 ``timings.csv, summary.csv, ratios.csv, frames.csv, realtime.csv, rates.csv`` (always),
 ``sweeps.csv, sweep_summary.csv`` (with sweeps), ``throughput.csv``, ``cli.csv`` and
-``machine.json``. Plots and the printed summary are the caller's.
+``machine.json``. The files (and the caller's plots, through ``finish``) are written into a
+hidden staging folder and moved into the output folder as one set, ``machine.json`` last
+(:func:`throwcli.io.atomic.staged_folder`): a bench folder with a ``machine.json`` holds one
+complete run, and files of an earlier run that this one does not write are removed. The
+printed summary is the caller's.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,14 +40,32 @@ from throwcli.bench.sweeps import (
     sweep_worst_case,
 )
 from throwcli.bench.throughput import Throughput, detect_wall, throughput
+from throwcli import config
 from throwcli.config import DetectParams, PredictParams
 from throwcli.detect.flight import resolve_params
-from throwcli.errors import ParameterError
-from throwcli.io.atomic import write_csv, write_json
+from throwcli.errors import InputError, ParameterError
+from throwcli.io.atomic import moved_paths, staged_folder, write_csv, write_json
 from throwcli.io.database import load_database
 
 #: ``progress(label)`` -> a context manager whose value is a ``callback(done, total)`` or None
 ProgressFactory = Callable[[str], ContextManager]
+
+#: The marker of a complete bench folder: written last, after every other file of the run.
+MARKER = "machine.json"
+#: The names of a bench folder's files (CSVs, marker, plots): the set one run replaces.
+BENCH_FILES = ("timings.csv", "summary.csv", "ratios.csv", "frames.csv", "realtime.csv", "rates.csv", "sweeps.csv",
+               "sweep_summary.csv", "throughput.csv", "cli.csv", MARKER, "frames_*.png", "stages_by_backend.png",
+               "sweep_*.png", "variants_*.png", "worst_case.png")
+
+
+def is_bench_file(name: str) -> bool:
+    """Whether ``name`` is one of the files a bench run writes (:data:`BENCH_FILES`)."""
+    return any(fnmatch.fnmatchcase(name, pat) for pat in BENCH_FILES)
+
+
+#: (attribute, its largest value, the constant's name) of the counts :meth:`BenchRequest.validate` bounds
+_LIMITS = (("sweep_repeat", config.BENCH_MAX_SWEEP_REPEAT, "BENCH_MAX_SWEEP_REPEAT"),
+           ("knn_large_n", config.BENCH_MAX_KNN_LARGE_N, "BENCH_MAX_KNN_LARGE_N"))
 
 
 @dataclass
@@ -92,15 +115,20 @@ class BenchRequest:
 
     def validate(self) -> "BenchRequest":
         """Raise :class:`~throwcli.errors.ParameterError` naming the first attribute out of range
-        (an unavailable backend included), before anything is loaded."""
+        (an unavailable backend included), before anything is loaded.
+
+        The counts have documented maxima in :mod:`throwcli.config` (``BENCH_MAX_*``).
+        """
         if not self.flights:
             raise ParameterError("flights", "needs at least one flight")
         self.timing.validate()
-        for name in ("sweep_repeat", "sweep_stride", "knn_large_n"):
-            if getattr(self, name) < 1:
-                raise ParameterError(name, f"must be at least 1; got {getattr(self, name)}")
-        if self.cli_wall < 0:
-            raise ParameterError("cli_wall", f"must be >= 0; got {self.cli_wall}")
+        for name, top, const in _LIMITS:
+            if not 1 <= getattr(self, name) <= top:
+                raise ParameterError(name, f"must be between 1 and {top} ({const}); got {getattr(self, name)}")
+        if self.sweep_stride < 1:
+            raise ParameterError("sweep_stride", f"must be at least 1; got {self.sweep_stride}")
+        if not 0 <= self.cli_wall <= config.BENCH_MAX_CLI_WALL:
+            raise ParameterError("cli_wall", f"must be between 0 and {config.BENCH_MAX_CLI_WALL} (BENCH_MAX_CLI_WALL); got {self.cli_wall}")
         if not self.fps or not all(np.isfinite(v) and v > 0 for v in self.fps):
             raise ParameterError("fps", f"must be positive frame rates; got {list(self.fps)}")
         if self.deadline_ms is not None and not self.deadline_ms > 0:
@@ -108,16 +136,22 @@ class BenchRequest:
         for s in self.sweeps:
             if s not in SWEEPS:
                 raise ParameterError("sweep", f"must be one of {', '.join(SWEEPS)}; got '{s}'")
-        if self.workers is not None and self.workers < 1:
-            raise ParameterError("workers", f"must be at least 1; got {self.workers}")
-        if self.replays is not None and self.replays < 1:
-            raise ParameterError("replays", f"must be at least 1; got {self.replays}")
+        if self.workers is not None and not 1 <= self.workers <= config.BENCH_MAX_WORKERS:
+            raise ParameterError("workers", f"must be between 1 and {config.BENCH_MAX_WORKERS} (BENCH_MAX_WORKERS); got {self.workers}")
+        if self.replays is not None and not 1 <= self.replays <= config.BENCH_MAX_REPLAYS:
+            raise ParameterError("replays", f"must be between 1 and {config.BENCH_MAX_REPLAYS} (BENCH_MAX_REPLAYS); got {self.replays}")
         if not self.timing.backends:
             raise ParameterError("backend", "needs at least one backend")
         (self.timing.predict or PredictParams()).validate()
         for b in self.timing.backends:
             resolve_backend(b)
         return self
+
+    def out_dir(self) -> Path:
+        """The output folder: :attr:`out`, else ``results/bench/<flight name>/`` (``.../flights/`` for several)."""
+        if self.out is not None:
+            return Path(self.out)
+        return Path("results") / "bench" / (Path(self.flights[0]).name if len(self.flights) == 1 else "flights")
 
 
 @dataclass
@@ -161,7 +195,8 @@ def _run_sweep(name: str, ff: FlightFrames, result: BenchResult, so: SweepOption
     return sweep_variants(ff, info, so, resolved, db=db, progress=bar)
 
 
-def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, note: Callable[[str], None] | None = None) -> BenchOutcome:
+def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, note: Callable[[str], None] | None = None,
+              finish: Callable[[Path, "BenchOutcome"], list[Path]] | None = None) -> BenchOutcome:
     """Run one bench: time, replay, sweep, measure throughput and CLI wall time; write the files.
 
     Parameters
@@ -173,10 +208,14 @@ def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, no
         wall``); its value is the ``callback(done, total)`` the phase reports to.
     note : callable(str), optional
         Receives one-line warnings (flight warnings, frames not timed, no database).
+    finish : callable(folder, outcome) -> list of Path, optional
+        Writes more files of the set (the plots) into ``folder`` (the staging folder)
+        before the set is moved into place; returns the paths it wrote there.
 
     Returns
     -------
     BenchOutcome
+        ``written`` and ``out_dir`` name the files where they are after the move.
     """
     request.validate()
     progress = progress or _no_progress
@@ -190,12 +229,29 @@ def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, no
             note(f"warning: {ff.flight.path}: frame {fr} not timed ({st})")
         ffs.append(ff)
     flight_fps = sorted({ff.flight.fps for ff in ffs})
+    if request.db is not None:
+        lo, hi = config.PREDICT_FPS_RANGE
+        for ff in ffs:
+            # the rate comes from the flight, not an option: out of prediction's range is bad input
+            if not lo <= ff.flight.fps <= hi:
+                raise InputError(ff.flight.path / "flight.toml", f"fps {ff.flight.fps:g} is outside the {lo:g}-{hi:g} fps that prediction supports (bench --no-predict times detection alone)", "fps")
     dbs = {r: load_database(request.db, fps=r) for r in flight_fps} if request.db is not None else {}
     if len(flight_fps) > 1 and dbs:
         note("warning: flights with different frame rates: the first rate's database is used for all")
     database = dbs.get(flight_fps[0])
-    out_dir = Path(request.out) if request.out is not None else Path("results") / "bench" / (ffs[0].flight.name if len(ffs) == 1 else "flights")
+    out_dir = request.out_dir()
+    with staged_folder(out_dir, MARKER, owned=is_bench_file) as stage:
+        outcome = _measure(request, ffs, database, flight_fps, stage, progress)
+        if finish is not None:
+            outcome.written += finish(stage, outcome)
+        outcome.written = moved_paths(outcome.written, stage, out_dir)
+        outcome.out_dir = out_dir
+    return outcome
 
+
+def _measure(request: BenchRequest, ffs: list[FlightFrames], database, flight_fps: list[float], out_dir: Path,
+             progress: ProgressFactory) -> BenchOutcome:
+    """Everything :func:`run_bench` measures, its files written into ``out_dir`` (the staging folder)."""
     with progress("bench") as bar:
         result = bench_flights(ffs, request.timing, db=database, progress=bar)
     timings = result.timings
@@ -234,7 +290,7 @@ def run_bench(request: BenchRequest, progress: ProgressFactory | None = None, no
 
     tp = None
     if request.throughput:
-        n_workers = int(request.workers or os.cpu_count() or 1)
+        n_workers = int(os.cpu_count() or 1) if request.workers is None else int(request.workers)
         reps = request.replays if request.replays is not None else 2 * n_workers
         with progress("throughput"):
             tp = throughput([ff.flight.path for ff in ffs], pp, request.db, n_workers, reps)

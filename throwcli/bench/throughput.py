@@ -46,7 +46,13 @@ _W: dict = {}
 
 def _worker_init(paths, params_dict, db_path, barrier):
     """Each worker process: one Numba thread, its own flights, detectors and buffers, warmed."""
+    import signal
+
     import numba
+
+    # Ctrl-C reaches the whole process group: the parent alone reports it and ends the pool
+    # (which terminates the workers), so a worker prints no traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     numba.set_num_threads(1)
     runners = []
@@ -103,7 +109,8 @@ def throughput(paths, params: DetectParams, db_path=None, workers: int | None = 
     -------
     Throughput
     """
-    workers = int(workers or os.cpu_count() or 1)
+    # None means all cores; 0 is an error, not "all cores"
+    workers = int(os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ParameterError("workers", f"must be at least 1; got {workers}")
     if int(replays) < 1:

@@ -1,27 +1,38 @@
-"""What every command shares: consoles, error handling, option vocabularies, progress.
+"""What every command shares: consoles, error handling, interrupts, output folders, option vocabularies, progress.
 
 Diagnostics go to stderr; a :class:`~throwcli.errors.ThrowcliError` becomes one line and its
 exit code, a :class:`~throwcli.errors.ParameterError` raised by a stage becomes a usage error
 (exit 2) that names the command-line flag, anything else ``internal error`` and exit 1.
+SIGINT and SIGTERM end a command alike: one ``error: interrupted`` line, exit 128 + the
+signal's number (130, 143), no temporary file left (:func:`install_signal_handlers`).
+Every command that writes takes its output's lock first (:func:`claim_output`).
 """
 
 from __future__ import annotations
 
+import errno
 import functools
+import math
 import os
+import re
+import signal
 import sys
+from pathlib import Path
 from typing import Callable, TypeVar
 
-import numpy as np
 import typer
 from rich.console import Console
+from rich.text import Text
 
 from throwcli.errors import ParameterError, ThrowcliError, UsageError
+from throwcli.io import atomic
 
+# No emoji codes (':A:' in a user's value is text) and no markup: user text goes into
+# every line, so rich must print it as it is.
 #: Summaries and tables.
-console = Console()
+console = Console(emoji=False, markup=False)
 #: Diagnostics, warnings and errors.
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, emoji=False, markup=False, highlight=False)
 
 F = TypeVar("F", bound=Callable)
 
@@ -29,19 +40,129 @@ F = TypeVar("F", bound=Callable)
 def fail(message: str, code: int) -> "typer.Exit":
     """Print one error line to stderr and return the Exit to raise."""
     # soft_wrap keeps the message on one line whatever the terminal width
-    err_console.print(f"error: {message}", soft_wrap=True, highlight=False, markup=False)
+    err_console.print(f"error: {message}", soft_wrap=True, highlight=False, markup=False, emoji=False)
     return typer.Exit(code)
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM while a command works (a KeyboardInterrupt, so no ``except Exception`` swallows it).
+
+    Parameters
+    ----------
+    signum : int
+        The signal; the exit code is ``128 + signum`` (130 for SIGINT, 143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+        self.exit_code = 128 + int(signum)
+
+
+#: ``phase``: "work" while a command body runs (a signal raises :class:`Interrupted` there,
+#: so every ``finally`` and temporary-file cleanup runs); otherwise a signal exits at once.
+#: ``signum``: the first signal received; ``reported``: the "interrupted" line is printed.
+_SIG = {"phase": "idle", "signum": None, "reported": False}
+
+
+def _exit_now(code: int) -> None:
+    """Leave without unwinding (startup, shutdown, a repeated signal): clean up, one line, exit."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # a reentrant flush while the signal interrupted a write
+            pass
+    atomic.remove_temporaries()
+    atomic.release_locks()
+    if not _SIG["reported"]:
+        _SIG["reported"] = True
+        try:
+            os.write(2, b"error: interrupted\n")
+        except OSError:
+            pass
+    os._exit(code)
+
+
+def _on_signal(signum, frame) -> None:
+    if atomic.in_critical():  # a set is moving into place: interrupt once it is whole
+        atomic.defer(lambda: _on_signal(signum, frame))
+        return
+    if _SIG["signum"] is not None:
+        # a repeat while the first one unwinds: let the cleanup finish (it is short)
+        if _SIG["phase"] == "work":
+            return
+        _exit_now(128 + int(_SIG["signum"]))
+    _SIG["signum"] = signum
+    if _SIG["phase"] == "work":
+        raise Interrupted(signum)
+    _exit_now(128 + int(signum))
+
+
+def install_signal_handlers() -> None:
+    """Handle SIGINT and SIGTERM alike for the rest of the process (the ``throwcli`` entry point calls it).
+
+    During a command's work a signal raises :class:`Interrupted`; :func:`guarded` reports it
+    as ``error: interrupted`` and exit 128 + signal (130, 143) after the temporaries are
+    removed. Before the work starts and after it ends (option parsing, printing, interpreter
+    shutdown) the same line and code are given at once. A signal the parent process set to
+    be ignored stays ignored. Only the main thread can install them.
+    """
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        # a signal the parent set to be ignored (a shell's background job) stays ignored
+        if signal.getsignal(sig) != signal.SIG_IGN:
+            signal.signal(sig, _on_signal)
+
+
+def claim_output(out: str | Path, is_file: bool = False) -> Path:
+    """Check that the output folder (or file) ``out`` is usable and lock it for this run.
+
+    Exit 3 (:class:`~throwcli.io.atomic.OutputError`, one line naming the path) when it is a
+    file, lies under a file, is read-only, or another live throwcli run holds it (named by
+    pid); a lock left by a dead process is taken over. The lock is released when the
+    command ends, however it ends.
+
+    Parameters
+    ----------
+    out : path-like
+        The output folder (made if missing) or, with ``is_file``, the output file.
+    is_file : bool
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
+    atomic.lock_output(out, is_file=is_file)
+    return Path(out)
+
+
+def _os_error(exc: OSError) -> str | None:
+    """The one line for an OSError about a file (exit 3), or None when it is not about one."""
+    if exc.errno not in atomic.WRITE_ERRNOS and exc.errno != errno.ENOENT:
+        return None
+    if exc.filename is None:
+        return None
+    return f"{exc.filename}: {exc.strerror or exc}"
+
+
 def guarded(fn: F) -> F:
-    """Turn throwcli errors into one stderr line and the contract's exit code."""
+    """Turn throwcli errors into one stderr line and the contract's exit code.
+
+    Also: interruptions (SIGINT, SIGTERM, Ctrl-C) -> ``interrupted`` and 130 / 143; an
+    ``OSError`` naming a file (a full disk, a read-only folder) -> exit 3; the output locks
+    taken by :func:`claim_output` are released however the command ends.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        _SIG["phase"] = "work"
         try:
             return fn(*args, **kwargs)
         except (typer.Exit, typer.Abort):
             raise
+        except KeyboardInterrupt as exc:
+            _SIG["reported"] = True
+            raise fail("interrupted", getattr(exc, "exit_code", 130)) from None
         except ThrowcliError as exc:
             raise fail(str(exc), exc.exit_code) from None
         except ParameterError as exc:
@@ -52,12 +173,20 @@ def guarded(fn: F) -> F:
             if os.environ.get("THROWCLI_DEBUG"):
                 raise
             raise fail(f"internal error: {type(exc).__name__}: {exc}", 1) from None
-        except KeyboardInterrupt:
-            raise fail("interrupted", 130) from None
+        except OSError as exc:
+            line = _os_error(exc)
+            if line is not None:
+                raise fail(line, 3) from None
+            if os.environ.get("THROWCLI_DEBUG"):
+                raise
+            raise fail(f"internal error: {type(exc).__name__}: {exc}", 1) from None
         except Exception as exc:  # an internal error: one line, exit 1; THROWCLI_DEBUG=1 re-raises
             if os.environ.get("THROWCLI_DEBUG"):
                 raise
             raise fail(f"internal error: {type(exc).__name__}: {exc}", 1) from None
+        finally:
+            _SIG["phase"] = "done"
+            atomic.release_locks()
 
     return wrapper  # type: ignore[return-value]
 
@@ -116,6 +245,8 @@ FLAGS: dict[str, str] = {
     "workers": "--workers",
     "replays": "--replays",
     "flights": "FLIGHTS",
+    "max_queries": "--max-queries",
+    "ns": "--observed",
 }
 
 
@@ -172,8 +303,22 @@ def note(message: str) -> None:
 
 
 def say(text: str) -> None:
-    """One summary line, never wrapped (logs and pipes keep whole lines)."""
-    console.print(text, soft_wrap=True)
+    """One summary line, never wrapped (logs and pipes keep whole lines).
+
+    ``[bold]...[/bold]`` is the only markup it knows (the commands' own headings); anything
+    else in ``text`` (paths, user values) is printed as it is.
+    """
+    line = Text()
+    bold = False
+    for part in _BOLD.split(text):
+        if part in ("[bold]", "[/bold]"):
+            bold = part == "[bold]"
+        elif part:
+            line.append(part, style="bold" if bold else None)
+    console.print(line, soft_wrap=True)
+
+
+_BOLD = re.compile(r"(\[/?bold\])")
 
 
 def parse_triple(text: str | None, option: str) -> tuple[float, float, float] | None:
@@ -184,7 +329,7 @@ def parse_triple(text: str | None, option: str) -> tuple[float, float, float] | 
         vals = tuple(float(v) for v in text.replace(" ", "").split(","))
     except ValueError:
         raise UsageError(f"{option} needs X,Y,Z numbers; got '{text}'") from None
-    if len(vals) != 3 or not all(np.isfinite(vals)):
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise UsageError(f"{option} needs three finite numbers X,Y,Z; got '{text}'")
     return vals  # type: ignore[return-value]
 
@@ -197,7 +342,7 @@ def parse_range(text: str | None, option: str) -> tuple[float, float] | None:
         a, b = (float(v) for v in text.replace(",", ":").split(":"))
     except ValueError:
         raise UsageError(f"{option} must look like MIN:MAX, got '{text}'") from None
-    if not (np.isfinite(a) and np.isfinite(b)) or a <= 0 or b < a:
+    if not (math.isfinite(a) and math.isfinite(b)) or a <= 0 or b < a:
         raise UsageError(f"{option} must satisfy 0 < MIN <= MAX, got '{text}'")
     return (a, b)
 

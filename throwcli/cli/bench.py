@@ -9,7 +9,7 @@ from rich.table import Table
 
 from throwcli import config
 from throwcli.bench.realtime import REPLAY_FPS, parse_fps
-from throwcli.cli.base import choice, console, guarded, note, progress
+from throwcli.cli.base import choice, claim_output, console, guarded, note, progress
 from throwcli.config import DetectParams
 from throwcli.errors import UsageError
 
@@ -96,11 +96,15 @@ def bench_cmd(
         throughput=throughput, workers=workers, replays=replays, cli_wall=cli_wall,
     )
     request.validate()  # exit 2 on a bad value before any warning
+    claim_output(request.out_dir())
     if predict and db_path is None:
         note(f"warning: no reference database ({DEFAULT_DB} not found, no --db): the prediction stage is not timed")
-    outcome = run_bench(request, progress=progress, note=note)
-    if plots:
-        outcome.written += write_bench_plots(outcome.out_dir, outcome.result.timings, outcome.summary, outcome.sweeps)
+
+    def _plots(folder: Path, o) -> list[Path]:
+        # into the staging folder: the plots belong to the set moved into place together
+        return write_bench_plots(folder, o.result.timings, o.summary, o.sweeps) if plots else []
+
+    outcome = run_bench(request, progress=progress, note=note, finish=_plots)
     _print_summary(outcome)
 
 
@@ -129,12 +133,12 @@ def _print_summary(o) -> None:
     console.print(
         f"sustained: {rates.fps_no_miss:.0f} fps with no miss (1000 / max), {rates.fps_mean:.0f} fps on average (1000 / mean), "
         + ", ".join(f"{v:.0f} fps with a {b}-frame buffer" for b, v in rates.fps_depth.items()),
-        highlight=False,
+        highlight=False, soft_wrap=True,
     )
     if o.throughput is not None:
         tp = o.throughput
-        console.print(f"throughput: {tp.fps:.0f} frames/s with {tp.workers} worker(s) ({tp.frames} frames in {tp.wall_s:.2f} s)", highlight=False)
+        console.print(f"throughput: {tp.fps:.0f} frames/s with {tp.workers} worker(s) ({tp.frames} frames in {tp.wall_s:.2f} s)", highlight=False, soft_wrap=True)
     if o.cli is not None:
         cdf = o.cli
-        console.print(f"throwcli detect: {cdf.wall_s.iloc[1:].median():.2f} s wall (median of {len(cdf) - 1} warm runs, first run {cdf.wall_s.iloc[0]:.2f} s)", highlight=False)
-    console.print(f"wrote {o.out_dir}/", highlight=False)
+        console.print(f"throwcli detect: {cdf.wall_s.iloc[1:].median():.2f} s wall (median of {len(cdf) - 1} warm runs, first run {cdf.wall_s.iloc[0]:.2f} s)", highlight=False, soft_wrap=True)
+    console.print(f"wrote {o.out_dir}/", highlight=False, soft_wrap=True)

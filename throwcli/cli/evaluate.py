@@ -8,7 +8,7 @@ from typing import List, Optional
 import typer
 
 from throwcli import config
-from throwcli.cli.base import guarded, parse_triple, progress, say
+from throwcli.cli.base import claim_output, guarded, note, parse_triple, progress, say
 from throwcli.errors import UsageError
 
 
@@ -27,6 +27,8 @@ def evaluate_cmd(
     plots: bool = typer.Option(False, "--plots", help="Write evaluation.png."),
 ) -> None:
     """Leave-one-out and flight evaluation of k-NN prediction against the baselines."""
+    from throwcli.config import PredictParams
+    from throwcli.io.tracks import check_fps
     from throwcli.predict.evaluate import default_methods, run_evaluation
 
     try:
@@ -39,8 +41,11 @@ def evaluate_cmd(
         raise UsageError("--max-queries must be >= 0")
     centre = parse_triple(catch_centre, "--catch-centre") or config.CATCH_ZONE_CENTRE
     radius = catch_radius if catch_radius is not None else config.CATCH_ZONE_RADIUS
-    if not radius > 0:
-        raise UsageError("--catch-radius must be positive")
+    # every number finite and in range (ParameterError -> exit 2 naming the flag), before
+    # the database is read: a bad --fps is the option's fault, not the database's
+    PredictParams(catch_centre=centre, catch_radius=radius).validate()
+    if fps is not None:
+        check_fps(fps)
     all_methods = default_methods()
     if methods:
         want = [m.strip() for m in methods.split(",") if m.strip()]
@@ -50,9 +55,10 @@ def evaluate_cmd(
         sel = {m: all_methods[m] for m in want}
     else:
         sel = all_methods
+    claim_output(out)
     with progress("evaluating") as bar:
         res = run_evaluation(db, list(flights or []) + list(more_flights or []), ns, out, max_queries=max_queries, fps=fps,
-                             centre=centre, radius=radius, methods=sel, progress=bar)
+                             centre=centre, radius=radius, methods=sel, progress=bar, warn=note)
     table = res.table
     if plots:
         from throwcli.plots.predict import plot_evaluation

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 import typer
 
 from throwcli import config
-from throwcli.cli.base import choice, guarded, note, parse_triple, progress, say
-from throwcli.errors import InputError, UsageError
+from throwcli.cli.base import choice, claim_output, guarded, note, parse_triple, progress, say
+from throwcli.errors import InputError, ParameterError
 
 
 def _find_truth(inp: Path) -> Path | None:
@@ -25,11 +25,36 @@ def _find_truth(inp: Path) -> Path | None:
     return None
 
 
-def _load_input(inp: Path, fps: float | None):
-    """The observation and the flight settings it borrows (fps, catch zone), or None.
+class _Input(NamedTuple):
+    """What :func:`_load_input` read: the observation, and the input problems detection
+    reported (a flight folder; none for a CSV)."""
 
-    A flight folder is detected first (its flight.toml must be valid); a tracks.csv from
+    obs: object
+    problems: list[str]
+
+
+def _flight_fps(settings, toml: Path) -> float:
+    """A flight's frame rate, where prediction can work at it (else the flight is to blame)."""
+    lo, hi = config.PREDICT_FPS_RANGE
+    if not lo <= settings.fps <= hi:
+        raise InputError(toml, f"fps = {settings.fps:g} is outside the rates prediction works at ({lo:g} to {hi:g} fps, config.PREDICT_FPS_RANGE)", where="key fps")
+    return settings.fps
+
+
+def _report_problems(problems: list[str]) -> None:
+    """detect's input problems, one stderr line each, as ``throwcli detect`` prints them."""
+    for msg in problems:
+        note(f"error: {msg}")
+
+
+def _load_input(inp: Path, fps: float | None, check=None) -> _Input:
+    """The observation, with the fps of the flight settings it borrows.
+
+    A flight folder is detected first (its flight.toml must be valid); its input problems
+    (frames ``detect`` reports as errors) come back for the caller to report. A tracks.csv from
     detect sits in results/<flight>/, so flights/<flight>/flight.toml is borrowed when readable.
+    ``check(settings, settings_path)``, when given, receives the settings (for the catch zone)
+    as soon as they are read, before a flight folder's detection (None, None: none borrowed).
     """
     from throwcli.io.flight import load_flight, load_settings
     from throwcli.io.tracks import load_observation, observation_from_frame
@@ -38,8 +63,20 @@ def _load_input(inp: Path, fps: float | None):
         from throwcli.detect.flight import detect_flight
 
         flight = load_flight(inp)
+        toml = inp / "flight.toml"
+        rate = fps or _flight_fps(flight.settings, toml)
+        if check is not None:
+            check(flight.settings, toml)
+        for w in flight.warnings:
+            note(f"warning: {w}")
         res = detect_flight(flight, params=None)
-        return observation_from_frame(res.tracks, inp / "tracks.csv", fps or flight.settings.fps), flight.settings
+        problems = list(res.summary.input_problems)
+        try:
+            obs = observation_from_frame(res.tracks, inp, rate, by_frame=True)
+        except InputError:
+            _report_problems(problems)  # the likely cause, before the error they lead to
+            raise
+        return _Input(obs, problems)
     if not inp.exists():
         raise InputError(inp, "no such file or folder")
     settings = None
@@ -50,8 +87,10 @@ def _load_input(inp: Path, fps: float | None):
         except InputError as exc:
             note(f"warning: not borrowing the fps or catch zone of {toml.parent}: {exc}")
     if fps is None and settings is not None:
-        fps = settings.fps
-    return load_observation(inp, fps), settings
+        fps = _flight_fps(settings, toml)
+    if check is not None:
+        check(settings, toml if settings is not None else None)
+    return _Input(load_observation(inp, fps), [])
 
 
 @guarded
@@ -78,34 +117,51 @@ def predict_cmd(
     from throwcli.config import PredictParams
     from throwcli.io.atomic import write_csv
     from throwcli.io.database import load_database
-    from throwcli.io.tracks import load_truth
+    from throwcli.io.tracks import check_fps, load_truth
     from throwcli.predict.progressive import predict_progressive
     from throwcli.predict.tables import prediction_errors, result_tables
 
     mode = choice(mode, config.KNN_MODES, "--mode")
     resample = choice(resample, config.DB_RESAMPLES, "--resample")
-    if fps is not None and not fps > 0:
-        raise UsageError(f"--fps must be positive; got {fps}")
+    if fps is not None:
+        fps = check_fps(fps)
     centre_opt = parse_triple(catch_centre, "--catch-centre")
-    obs, settings = _load_input(input, fps)
-    c_flight = settings.catch_centre if settings is not None else None
-    r_flight = settings.catch_radius if settings is not None else None
-    params = PredictParams(
-        k=k,
-        mode=mode,
-        out_of_range_pct=out_of_range,
-        weighted=weighted,
-        fit_weights=fit,
-        subframe=subframe,
-        min_observed=min_observed,
-        t_move=t_move,
-        catch_centre=centre_opt or c_flight or config.CATCH_ZONE_CENTRE,
-        catch_radius=catch_radius if catch_radius is not None else (r_flight or config.CATCH_ZONE_RADIUS),
-    ).validate()
-    ref = load_database(db, fps=obs.fps, resample=resample)
-    if len(obs) < min_observed:
-        raise InputError(obs.source, f"only {len(obs)} frames with a position span; --min-observed is {min_observed}")
-    out_dir = out or Path("results") / (input.name if input.is_dir() else input.stem if input.name != "tracks.csv" else input.parent.name)
+    options = {"k": k, "mode": mode, "out_of_range_pct": out_of_range, "weighted": weighted, "fit_weights": fit,
+               "subframe": subframe, "min_observed": min_observed, "t_move": t_move}
+    # the options alone first: a bad value is a usage error before any input is read
+    PredictParams(**options, catch_centre=centre_opt or config.CATCH_ZONE_CENTRE,
+                  catch_radius=catch_radius if catch_radius is not None else config.CATCH_ZONE_RADIUS).validate()
+    chosen: list[PredictParams] = []
+
+    def zone(settings, settings_path) -> None:
+        """The parameters with the flight's catch zone where the options give none."""
+        c_flight = settings.catch_centre if settings is not None else None
+        r_flight = settings.catch_radius if settings is not None else None
+        try:
+            chosen.append(PredictParams(
+                **options,
+                catch_centre=centre_opt or c_flight or config.CATCH_ZONE_CENTRE,
+                catch_radius=catch_radius if catch_radius is not None else (r_flight or config.CATCH_ZONE_RADIUS),
+            ).validate())
+        except ParameterError as exc:
+            # the options passed above: what fails now is the catch zone the flight gave
+            raise InputError(settings_path, exc.problem, where=f"key catch_zone.{exc.param.removeprefix('catch_')}") from None
+
+    obs, problems = _load_input(input, fps, zone)
+    for w in obs.warnings:
+        note(f"warning: {w}")
+    params = chosen[-1]
+    try:
+        ref = load_database(db, fps=obs.fps, resample=resample)
+        if len(obs) < min_observed:
+            raise InputError(obs.source, f"only {len(obs)} frames with a position span; --min-observed is {min_observed}")
+        # every input is judged before the work and before any output is written
+        truth_path = truth or _find_truth(input)
+        true = load_truth(truth_path) if truth_path is not None else None
+    except InputError:
+        _report_problems(problems)  # detect's findings first: they may be why the track is short
+        raise
+    out_dir = claim_output(out or Path("results") / (input.name if input.is_dir() else input.stem if input.name != "tracks.csv" else input.parent.name))
     t0 = time.perf_counter()
     with progress("predicting", max(len(obs) - min_observed + 1, 1)) as bar:
         res = predict_progressive(obs, ref, params, progress=bar)
@@ -115,10 +171,9 @@ def predict_cmd(
     write_csv(match_df, out_dir / "matches.csv")
     write_csv(icpt_df, out_dir / "intercept.csv")
 
-    truth_path = truth or _find_truth(input)
     errs = None
-    if truth_path is not None:
-        errs = prediction_errors(res, load_truth(truth_path))
+    if true is not None:
+        errs = prediction_errors(res, true)
         write_csv(errs, out_dir / "prediction_errors.csv")
     if plots:
         from throwcli.plots.predict import plot_errors, plot_predictions
@@ -160,3 +215,7 @@ def predict_cmd(
                     f"  error vs truth after {n:3d} frames: end {r.end_error * 1e3:7.1f} mm, intercept {r.intercept_error * 1e3:7.1f} mm, mean {r.mean_error * 1e3:7.1f} mm"
                 )
     say(f"  wrote {out_dir}/predictions.csv, matches.csv, intercept.csv" + (", prediction_errors.csv" if errs is not None else ""))
+    # as detect: the frames with bad input data are reported after every output is written
+    _report_problems(problems)
+    if problems:
+        raise typer.Exit(InputError.exit_code)

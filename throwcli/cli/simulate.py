@@ -8,7 +8,8 @@ from typing import Optional
 
 import typer
 
-from throwcli.cli.base import console, guarded, progress
+from throwcli import config
+from throwcli.cli.base import claim_output, console, guarded, progress
 from throwcli.errors import UsageError
 
 
@@ -23,18 +24,17 @@ def simulate_cmd(
     radius_profile: bool = typer.Option(False, "--radius-profile/--no-radius-profile", help="Write a thesis-style radius profile into flight.toml."),
 ) -> None:
     """Throw simulated tennis balls at the stereo rig and write flights in throwcli's formats."""
-    if flights < 0:
-        raise UsageError(f"--flights must be >= 0; got {flights}")
-    if db_size < 0:
-        raise UsageError(f"--db-size must be >= 0; got {db_size}")
+    if not 0 <= flights <= config.SIMULATE_MAX_FLIGHTS:
+        raise UsageError(f"--flights must be between 0 and {config.SIMULATE_MAX_FLIGHTS} (SIMULATE_MAX_FLIGHTS); got {flights}")
+    if not 0 <= db_size <= config.SIMULATE_MAX_DB_SIZE:
+        raise UsageError(f"--db-size must be between 0 and {config.SIMULATE_MAX_DB_SIZE} (SIMULATE_MAX_DB_SIZE); got {db_size}")
     if seed < 0:
         raise UsageError(f"--seed must be >= 0; got {seed}")
-    if max_frames is not None and max_frames < 2:
-        raise UsageError(f"--max-frames must be >= 2; got {max_frames}")
+    if max_frames is not None and not 2 <= max_frames <= config.SIMULATE_MAX_FRAMES:
+        raise UsageError(f"--max-frames must be between 2 and {config.SIMULATE_MAX_FRAMES} (SIMULATE_MAX_FRAMES); got {max_frames}")
     if flights == 0 and db_size == 0:
         raise UsageError("nothing to do: --flights and --db-size are both 0")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"OUT must be a folder; {out} is a file")
+    claim_output(out)  # exit 3 when OUT is a file, under a file, read-only or being written
 
     from throwcli.simulate import simulate
 
@@ -45,7 +45,7 @@ def simulate_cmd(
     dt = time.perf_counter() - t0
     kind = "cluttered" if clutter else "plain"
     for folder, n in zip(result.flights, result.frames):
-        console.print(f"{folder}: {n} frames ({kind} background)", highlight=False)
+        console.print(f"{folder}: {n} frames ({kind} background)", highlight=False, soft_wrap=True)
     if result.db_path is not None:
-        console.print(f"{result.db_path}: {db_size} reference trajectories", highlight=False)
-    console.print(f"simulated {len(result.flights)} flight(s) in {dt:.1f} s (seed {seed})", highlight=False)
+        console.print(f"{result.db_path}: {db_size} reference trajectories", highlight=False, soft_wrap=True)
+    console.print(f"simulated {len(result.flights)} flight(s) in {dt:.1f} s (seed {seed})", highlight=False, soft_wrap=True)

@@ -8,9 +8,97 @@ import numpy as np
 import typer
 
 from throwcli import config
-from throwcli.cli.base import choice, console, guarded
-from throwcli.errors import UsageError
+from throwcli.cli.base import choice, claim_output, console, guarded, note
+from throwcli.errors import InputError, UsageError
 from throwcli.io.atomic import write_csv
+
+#: pixels may lie outside the image (with a warning) by at most this fraction of its width
+#: and height: circle centres of a ball cut by the frame edge and synthetic points do, but
+#: farther out the lens model means nothing (1e300, a swapped column)
+PIXEL_MARGIN = 1.0
+_COLUMNS = (("left_u", "left_v"), ("right_u", "right_v"))
+
+
+def parse_world_from_left(text: str | None) -> np.ndarray | None:
+    """``--world-from-left``: 16 finite comma-separated numbers forming a rigid transform.
+
+    Parameters
+    ----------
+    text : str or None
+        Row-major 4x4, e.g. ``"1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1"``.
+
+    Returns
+    -------
+    (4, 4) float64 or None
+
+    Raises
+    ------
+    UsageError
+        Naming ``--world-from-left`` and the problem (exit 2).
+    """
+    from throwcli.io.calibration import transform_problem
+
+    if text is None:
+        return None
+    parts = [v.strip() for v in text.split(",")]
+    try:
+        W = np.array([float(v) for v in parts], dtype=np.float64)
+    except ValueError:
+        raise UsageError(f"--world-from-left must be 16 comma-separated numbers; got '{text}'") from None
+    if W.size != 16:
+        raise UsageError(f"--world-from-left must have 16 numbers (row-major 4x4), got {W.size}")
+    if not np.all(np.isfinite(W)):
+        raise UsageError(f"--world-from-left must be 16 finite numbers; got '{parts[int(np.flatnonzero(~np.isfinite(W))[0])]}'")
+    problem = transform_problem(W)
+    if problem is not None:
+        raise UsageError(f"--world-from-left is not a rigid transform: {problem}")
+    return W.reshape(4, 4)
+
+
+def check_pixels(path: Path, df, image_size: tuple[int, int]) -> list[str]:
+    """Rows of a pixel CSV against the calibration's image.
+
+    Parameters
+    ----------
+    path : Path
+        The CSV, for messages.
+    df : DataFrame
+        From :func:`~throwcli.io.table.read_numeric_csv` (its ``attrs["lines"]`` are file lines).
+    image_size : (width, height)
+
+    Returns
+    -------
+    list of str
+        Warnings: one line for the pixels just outside the image (within
+        :data:`PIXEL_MARGIN`), naming the first.
+
+    Raises
+    ------
+    InputError
+        No rows, or a pixel farther outside the image than :data:`PIXEL_MARGIN`.
+    """
+    if len(df) == 0:
+        raise InputError(path, "no pixel rows (only a header)")
+    w, h = image_size
+    lines = df.attrs.get("lines") or tuple(range(2, len(df) + 2))
+    outside = np.zeros(len(df), dtype=bool)
+    for cu, cv in _COLUMNS:
+        u, v = df[cu].to_numpy(), df[cv].to_numpy()
+        far = (u < -PIXEL_MARGIN * w) | (u > (1 + PIXEL_MARGIN) * w) | (v < -PIXEL_MARGIN * h) | (v > (1 + PIXEL_MARGIN) * h)
+        if far.any():
+            i = int(np.flatnonzero(far)[0])
+            raise InputError(
+                path, f"{cu.split('_')[0]} pixel ({u[i]:g}, {v[i]:g}) lies far outside the {w}x{h} image "
+                f"(more than {PIXEL_MARGIN:.0%} of its size beyond an edge)", f"line {lines[i]}",
+            )
+        outside |= (u < 0) | (u > w) | (v < 0) | (v > h)
+    if not outside.any():
+        return []
+    first = lines[int(np.flatnonzero(outside)[0])]
+    return [
+        (f"warning: {path}: {int(outside.sum())} row(s) with a pixel outside the {w}x{h} image (first on line {first}); "
+         "their points rest on the lens model beyond the image")
+    ]
 
 
 @guarded
@@ -21,33 +109,39 @@ def triangulate_cmd(
     method: str = typer.Option("dlt", help=f"{' | '.join(config.TRIANGULATION_METHODS)}."),
     world_from_left: str = typer.Option(None, help="16 comma-separated numbers (row-major 4x4) for calibrations without one."),
 ) -> None:
-    """Triangulate pixel pairs; adds x,y,z (left camera frame) and xw,yw,zw where a world transform is known."""
+    """Triangulate pixel pairs; adds x,y,z (left camera frame) and xw,yw,zw where a world transform is known.
+
+    Pixels are distorted full-frame coordinates: rows with a pixel outside the image get one
+    warning line; a pixel more than one image width or height beyond an edge is an error
+    (exit 3).
+    """
     from throwcli.io.calibration import load_calibration
     from throwcli.io.table import read_numeric_csv
     from throwcli.stages.stereo import triangulate
 
     method = choice(method, config.TRIANGULATION_METHODS, "--method")
-    W = None
-    if world_from_left is not None:
-        try:
-            W = np.array([float(v) for v in world_from_left.split(",")], dtype=np.float64)
-        except ValueError:
-            raise UsageError("--world-from-left must be 16 comma-separated numbers") from None
-        if W.size != 16:
-            raise UsageError(f"--world-from-left must have 16 numbers, got {W.size}")
-        W = W.reshape(4, 4)
+    # an option: checked before any file is read, and reported as a usage error (exit 2)
+    W = parse_world_from_left(world_from_left)
     calib = load_calibration(calibration, world_from_left=W)
-    df = read_numeric_csv(pixels, required=["left_u", "left_v", "right_u", "right_v"])
+    df = read_numeric_csv(pixels, required=[c for pair in _COLUMNS for c in pair])
+    for line in check_pixels(pixels, df, calib.image_size):
+        note(line)
     tri = triangulate(calib, df[["left_u", "left_v"]].to_numpy(), df[["right_u", "right_v"]].to_numpy(), method=method)
     res = df.copy()
     res["x"], res["y"], res["z"] = tri.X_left.T
     if tri.X_world is not None:
         res["xw"], res["yw"], res["zw"] = tri.X_world.T
     res["residual_px"] = tri.residual
-    out_path = out if out is not None else pixels.with_name(pixels.stem + "_points.csv")
+    lost = ~np.isfinite(tri.X_left).all(axis=1)
+    if lost.any():
+        # written as empty cells; say so rather than leave it to be found in the CSV
+        lines = df.attrs.get("lines") or tuple(range(2, len(df) + 2))
+        note(f"warning: {pixels}: {int(lost.sum())} row(s) could not be triangulated (first on line "
+             f"{lines[int(np.flatnonzero(lost)[0])]}): their x,y,z are empty")
+    out_path = claim_output(out if out is not None else pixels.with_name(pixels.stem + "_points.csv"), is_file=True)
     write_csv(res, out_path)
     console.print(
         f"triangulated {len(res)} point(s) with {method}; median residual {np.median(tri.residual):.3f} px"
         + ("" if tri.X_world is not None else "; no world transform") + f" -> {out_path}",
-        highlight=False,
+        highlight=False, soft_wrap=True,
     )

@@ -18,17 +18,16 @@ from throwcli import config
 from throwcli.backends import resolve_backend
 from throwcli.config import DetectParams
 from throwcli.detect.frame import FrameDetector, FrameResult, check_params
-from throwcli.errors import InputError, ParameterError
-from throwcli.io.flight import Flight, load_flight
+from throwcli.errors import ParameterError
+from throwcli.io.flight import INPUT_STATUSES as FRAME_INPUT_STATUSES
+from throwcli.io.flight import Flight, FrameProblem, load_flight, summarise_problems
 from throwcli.io.tracks import Truth
+from throwcli.stages.gravity import GravityCheck, check_gravity
 from throwcli.stages.smoothing import tracking_error
 
 TRACK_COLUMNS = ["frame", "t", "status", "left_u", "left_v", "left_r", "right_u", "right_v", "right_r", "x", "y", "z"]
 #: Statuses that mean the input data was bad (the command exits 3 after writing every row).
-INPUT_STATUSES = {
-    "no_left", "no_right", "no_offsets", "bad_offsets", "duplicate_offsets", "duplicate_frame",
-    "unreadable", "outside_background",
-}
+INPUT_STATUSES = set(FRAME_INPUT_STATUSES)
 
 
 @dataclass
@@ -42,7 +41,12 @@ class DetectSummary:
     error_median_mm: float | None = None
     error_p95_mm: float | None = None
     tracking_error_mm: float | None = None
+    #: the input problems, one line per kind (:func:`throwcli.io.flight.summarise_problems`)
     input_problems: list[str] = field(default_factory=list)
+    #: how many frames have an input status
+    input_problem_frames: int = 0
+    #: the physics check: the track's fitted acceleration against gravity (None: no ok frame)
+    gravity: GravityCheck | None = None
 
 
 @dataclass
@@ -145,13 +149,13 @@ def detect_flight(
         e = flight.entries[fr]
         t = fr / flight.fps
         if e.status is not None:
-            results.append(FrameResult(frame=fr, t=t, status=e.status, message=e.message))
+            results.append(FrameResult(frame=fr, t=t, status=e.status, message=e.message, problem=e.problem))
         else:
             try:
                 left, right = flight.load_pair(fr)
-            except InputError as exc:
-                status = "outside_background" if "outside" in exc.problem else "unreadable"
-                results.append(FrameResult(frame=fr, t=t, status=status, message=str(exc)))
+            except FrameProblem as exc:
+                # one bad frame is its own row; the rest of the flight goes on
+                results.append(FrameResult(frame=fr, t=t, status=exc.status, message=str(exc), problem=exc))
             else:
                 r = det.detect(fr, left, right)
                 results.append(r)
@@ -215,7 +219,9 @@ def summarise(flight: Flight, results: list[FrameResult], tracks: pd.DataFrame) 
     s = DetectSummary(
         frames=len(results), ok=len(ok), failed=failed,
         median_residual_px=float(np.median([r.residual for r in ok])) if ok else float("nan"),
-        input_problems=[r.message or r.status for r in results if r.status in INPUT_STATUSES],
+        input_problems=summarise_problems([r.problem for r in results if r.problem is not None])
+        + [r.message or r.status for r in results if r.problem is None and r.status in INPUT_STATUSES],
+        input_problem_frames=sum(1 for r in results if r.status in INPUT_STATUSES),
     )
     if flight.truth is not None and ok:
         err = detection_errors(tracks, flight.truth)
@@ -225,6 +231,12 @@ def summarise(flight: Flight, results: list[FrameResult], tracks: pd.DataFrame) 
     if len(ok) >= 5:
         good = tracks[tracks.status == "ok"]
         s.tracking_error_mm = float(tracking_error(good.t.to_numpy(), good[["x", "y", "z"]].to_numpy()) * 1000)
+    if ok:
+        good = tracks[tracks.status == "ok"]
+        # a free flight falls at g along -z of the world frame: units, a wrong fps or a garbled
+        # world transform show up here (positions in the left camera's frame: magnitude only)
+        s.gravity = check_gravity(good.t.to_numpy(), good[["x", "y", "z"]].to_numpy(),
+                                  world=flight.calibration.T_world_left is not None, fps=flight.fps)
     return s
 
 

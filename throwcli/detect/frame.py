@@ -9,6 +9,7 @@ large. :func:`throwcli.detect.flight.detect_flight` runs it over a whole flight.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -22,7 +23,7 @@ from throwcli.config import DetectParams
 from throwcli.detect.backend import backend_params, build_frame_impl, check_backend
 from throwcli.detect.base import FrameSetup
 from throwcli.errors import ParameterError
-from throwcli.io.flight import Flight
+from throwcli.io.flight import Flight, FrameProblem
 from throwcli.stages.stereo import StereoPoint, StereoRig
 from throwcli.types import CircleFit
 
@@ -68,6 +69,8 @@ class FrameResult:
     thresholds: tuple[tuple[float, float], tuple[float, float]] | None = None
     windows: tuple[tuple[float, float], tuple[float, float]] | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    #: the input problem behind an input status (None for detection outcomes)
+    problem: FrameProblem | None = None
 
     @property
     def ok(self) -> bool:
@@ -85,8 +88,21 @@ _VOCABULARIES = (
 )
 
 
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _check_profile(name: str, profile) -> None:
+    for entry in profile:
+        ok = len(entry) == 4 and all(_is_number(v) and math.isfinite(v) for v in entry)
+        if not ok or entry[1] < entry[0] or entry[2] < 0 or entry[3] < entry[2]:
+            raise ParameterError(name, f"entries need finite FIRST <= LAST and 0 <= A <= B; got {tuple(entry)}")
+
+
 def check_params(params: DetectParams) -> None:
-    """Check the detection parameters' words and thresholds.
+    """Check the detection parameters' words, thresholds, trials and windows.
+
+    Runs before anything is loaded (the CLI calls it on the options as given).
 
     Parameters
     ----------
@@ -95,13 +111,33 @@ def check_params(params: DetectParams) -> None:
     Raises
     ------
     ParameterError
-        Naming the first parameter that is not one of its vocabulary's words, or thresholds
-        that do not satisfy ``0 <= low <= high`` and ``high > 0``.
+        Naming the first parameter that is not one of its vocabulary's words; thresholds
+        that are not finite numbers with ``0 <= low <= high`` and ``high > 0``; ``trials``
+        not an integer from 1 to :data:`throwcli.config.RANSAC_MAX_TRIALS`; ``inlier_tol``
+        not finite and positive; ``seed`` not an integer; a radius range or a light or
+        radius profile with non-finite or unordered entries.
     """
     for name, allowed in _VOCABULARIES:
         value = getattr(params, name)
         if value not in allowed:
             raise ParameterError(name, f"must be one of {', '.join(allowed)}; got '{value}'")
+    for name in ("low", "high"):
+        v = getattr(params, name)
+        if not _is_number(v) or not math.isfinite(v):
+            raise ParameterError(name, f"must be a finite number; got {v!r}")
+    t = params.trials
+    if not isinstance(t, (int, np.integer)) or isinstance(t, bool) or not 1 <= t <= config.RANSAC_MAX_TRIALS:
+        raise ParameterError("trials", f"must be an integer from 1 to {config.RANSAC_MAX_TRIALS}; got {t!r}")
+    if not _is_number(params.inlier_tol) or not math.isfinite(params.inlier_tol) or params.inlier_tol <= 0:
+        raise ParameterError("inlier_tol", f"must be a finite number > 0; got {params.inlier_tol!r}")
+    if not isinstance(params.seed, (int, np.integer)) or isinstance(params.seed, bool):
+        raise ParameterError("seed", f"must be an integer; got {params.seed!r}")
+    if params.radius_range is not None:
+        rr = params.radius_range
+        if len(rr) != 2 or not all(_is_number(v) and math.isfinite(v) for v in rr) or not 0 < rr[0] <= rr[1]:
+            raise ParameterError("radius_range", f"must be finite 0 < MIN <= MAX; got {tuple(rr)}")
+    _check_profile("light_profile", params.light_profile)
+    _check_profile("radius_profile", params.radius_profile)
     if params.low < 0:
         raise ParameterError("low", f"must be >= 0; got {params.low:g}")
     if params.high <= 0:

@@ -1,17 +1,66 @@
 """Stereo calibration files: OpenCV FileStorage (.yaml/.yml/.json/.xml) and Bouguet's
-``Calib_Results_stereo.mat``; reading validates, writing is atomic."""
+``Calib_Results_stereo.mat``; reading validates, writing is atomic.
+
+Reading never trusts a parser's notion of "absent" or of "a number": the FileStorage text is
+read strictly by :mod:`throwcli.io.filestorage`, a MAT v5 file by :mod:`throwcli.io.matv5`
+(bounded memory), and every value then passes the plausibility checks of
+:func:`build_calibration`. Every problem is an :class:`~throwcli.errors.InputError` naming
+the file, the line where known, and the key or field.
+"""
 
 from __future__ import annotations
 
+import difflib
+import io
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from throwcli import config
 from throwcli.camera import SUPPORTED_DIST_LENGTHS, Camera, StereoCalibration, rodrigues
 from throwcli.errors import InputError
 from throwcli.io.atomic import atomic_path
+from throwcli.io.filestorage import (  # noqa: F401  (re-exported: the calibration's vocabulary)
+    FILESTORAGE_KEYS,
+    MAX_CALIBRATION_BYTES,
+    MAX_MATRIX_ELEMENTS,
+    read_calibration_bytes,
+    read_filestorage,
+)
+from throwcli.io.matv5 import MatFormatError, is_mat_v5, read_mat_v5
 
 FILESTORAGE_SUFFIXES = {".yaml", ".yml", ".json", ".xml"}
+#: tolerance on R Rᵀ = I and det R = 1, for R and the rotation block of a world transform
+ROTATION_TOL = 1e-6
+#: the principal point may lie outside the image by at most this fraction of its size
+#: (decentred lenses exist; a point far outside means the wrong image size or a garbled K)
+PRINCIPAL_POINT_MARGIN = 0.25
+#: no translation (T, a world transform's) is longer, in any unit: 1e9 mm is 1000 km
+MAX_TRANSLATION = 1e9
+#: the lens model must invert to within this (px) ...
+LENS_CHECK_TOL_PX = 0.5
+#: ... at points this fraction of the way from the image centre to its corners and edges
+LENS_CHECK_REACH = 0.5
+#: a Bouguet file also holds the calibration's images' corners and extrinsics
+MAX_MAT_BYTES = 16 << 20
+# largest inflated size of one Bouguet field (its header and at most 14 doubles)
+_MAX_MAT_FIELD_BYTES = 4096
+
+#: Bouguet fields: name -> allowed element counts (None: any of SUPPORTED_DIST_LENGTHS)
+BOUGUET_FIELDS: dict[str, tuple[int, ...] | None] = {
+    "fc_left": (2,), "cc_left": (2,), "kc_left": None, "alpha_c_left": (1,),
+    "fc_right": (2,), "cc_right": (2,), "kc_right": None, "alpha_c_right": (1,),
+    "om": (3,), "T": (3,), "nx": (1,), "ny": (1,),
+}
+_BOUGUET_OPTIONAL = {"alpha_c_left", "alpha_c_right"}
+# the FileStorage keys the Bouguet fields become, for messages
+_BOUGUET_NAMES = {
+    "image_width": "nx", "image_height": "ny", "K1": "fc_left/cc_left", "K2": "fc_right/cc_right",
+    "D1": "kc_left", "D2": "kc_right", "R": "om",
+}
+
+Locate = Callable[[str], "str | None"]
 
 
 def load_calibration(path: str | Path, world_from_left: np.ndarray | None = None) -> StereoCalibration:
@@ -23,14 +72,23 @@ def load_calibration(path: str | Path, world_from_left: np.ndarray | None = None
         OpenCV FileStorage file or Bouguet ``.mat``.
     world_from_left : (4, 4) array, optional
         World transform to use when the file has none (Bouguet files never do); one in the
-        file wins over nothing, this argument wins over the file.
+        file wins over nothing, this argument wins over the file. Callers check it first
+        (:func:`transform_problem`) to blame its own source; here a bad one is blamed on
+        the calibration file.
+
+    Returns
+    -------
+    StereoCalibration
 
     Raises
     ------
     InputError
-        Missing file, unreadable content, or parameters that fail validation.
+        Missing file, unreadable content, or parameters that fail validation; the message
+        names the file, the line where known, and the key.
     """
     path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a folder, not a calibration file")
     if not path.is_file():
         raise InputError(path, "calibration file not found")
     suffix = path.suffix.lower()
@@ -46,163 +104,368 @@ def load_calibration(path: str | Path, world_from_left: np.ndarray | None = None
     return calib
 
 
-def _read_fs_mat(fs, path: Path, key: str, required: bool = True):
-    node = fs.getNode(key)
-    if node.empty():
-        if required:
-            raise InputError(path, f"missing '{key}'")
-        return None
-    m = node.mat()
-    if m is None:
-        if node.isReal() or node.isInt():
-            return np.array([node.real()], dtype=np.float64)
-        if node.isSeq():
-            vals = [node.at(i).real() for i in range(node.size())]
-            return np.array(vals, dtype=np.float64)
-        raise InputError(path, f"'{key}' is not a matrix")
-    return np.asarray(m, dtype=np.float64)
+# --- plausibility ------------------------------------------------------------------------
 
 
-def _load_filestorage(path: Path) -> StereoCalibration:
-    import cv2
+def rotation_problem(R: np.ndarray, tol: float = ROTATION_TOL) -> str | None:
+    """Why a 3x3 matrix is not a rotation, or None when it is one.
 
-    if path.stat().st_size == 0:
-        raise InputError(path, "calibration file is empty")
-    try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as exc:  # cv2 5.x wraps parse errors in SystemError
-        cause = exc.__cause__ or exc
-        msg = str(cause).strip().splitlines()[-1] if str(cause).strip() else "parse error"
-        raise InputError(path, f"not a readable OpenCV FileStorage file ({msg[:120]})") from None
-    if not fs.isOpened():
-        raise InputError(path, "not a readable OpenCV FileStorage file")
-    try:
-        w = fs.getNode("image_width")
-        h = fs.getNode("image_height")
-        if w.empty() or h.empty():
-            raise InputError(path, "missing 'image_width' or 'image_height'")
-        size = (int(w.real()), int(h.real()))
-        K1 = _read_fs_mat(fs, path, "K1")
-        D1 = _read_fs_mat(fs, path, "D1")
-        K2 = _read_fs_mat(fs, path, "K2")
-        D2 = _read_fs_mat(fs, path, "D2")
-        R = _read_fs_mat(fs, path, "R")
-        T = _read_fs_mat(fs, path, "T")
-        Tw = _read_fs_mat(fs, path, "T_world_left", required=False)
-    finally:
-        fs.release()
-    return build_calibration(path, size, K1, D1, K2, D2, R, T, Tw)
+    Parameters
+    ----------
+    R : array_like, 9 elements
+    tol : float
+        Tolerance on ``R Rᵀ = I`` (largest element) and on ``det R = 1``.
+
+    Returns
+    -------
+    str or None
+        A short description of the problem (``"contains NaN or inf"``, ...).
+    """
+    R = np.asarray(R, dtype=np.float64)
+    if R.size != 9:
+        return f"must be 3x3, got {R.size} elements"
+    R = R.reshape(3, 3)
+    if not np.all(np.isfinite(R)):
+        return "contains NaN or inf"
+    dev = float(np.abs(R @ R.T - np.eye(3)).max())
+    det = float(np.linalg.det(R))
+    if dev > tol or abs(det - 1.0) > tol:
+        return f"is not a rotation (R R^T != I or det != 1: max |R R^T - I| = {dev:.2g}, det = {det:.6g})"
+    return None
 
 
-def _load_bouguet(path: Path) -> StereoCalibration:
-    import scipy.io
+def transform_problem(M: np.ndarray, tol: float = ROTATION_TOL) -> str | None:
+    """Why a matrix is not a rigid 4x4 transform ``[[R, t], [0, 0, 0, 1]]``, or None.
 
-    try:
-        m = scipy.io.loadmat(str(path))
-    except Exception as exc:  # scipy raises several types for corrupt files
-        raise InputError(path, f"not a readable MATLAB .mat file ({type(exc).__name__})") from None
+    Parameters
+    ----------
+    M : array_like, 16 elements (row-major)
+    tol : float
+        Tolerance for the rotation block (see :func:`rotation_problem`).
 
-    def get(key: str) -> np.ndarray:
-        if key not in m:
-            raise InputError(path, f"missing '{key}'")
-        return np.asarray(m[key], dtype=np.float64).ravel()
-
-    cams = []
-    for side in ("left", "right"):
-        fc = get(f"fc_{side}")
-        cc = get(f"cc_{side}")
-        kc = get(f"kc_{side}")
-        alpha = get(f"alpha_c_{side}") if f"alpha_c_{side}" in m else np.zeros(1)
-        if fc.size != 2 or cc.size != 2 or alpha.size != 1:
-            raise InputError(path, f"fc_{side}/cc_{side}/alpha_c_{side} have wrong sizes")
-        K = np.array([[fc[0], fc[0] * alpha[0], cc[0]], [0.0, fc[1], cc[1]], [0.0, 0.0, 1.0]])
-        cams.append((K, kc))
-    om = get("om")
-    T = get("T")
-    if om.size != 3:
-        raise InputError(path, "'om' must have 3 elements")
-    _check_finite(path, "om", om)
-    R = rodrigues(om)
-    size = (int(get("nx")[0]), int(get("ny")[0]))
-    return build_calibration(path, size, cams[0][0], cams[0][1], cams[1][0], cams[1][1], R, T, None)
+    Returns
+    -------
+    str or None
+        A short description of the problem.
+    """
+    M = np.asarray(M, dtype=np.float64)
+    if M.size != 16:
+        return f"must be 4x4, got {M.size} elements"
+    M = M.reshape(4, 4)
+    if not np.all(np.isfinite(M)):
+        return "contains NaN or inf"
+    if not np.allclose(M[3], [0, 0, 0, 1]):
+        return f"last row must be [0, 0, 0, 1], got [{', '.join(f'{x:g}' for x in M[3])}]"
+    rp = rotation_problem(M[:3, :3], tol)
+    if rp is not None:
+        return f"rotation part {rp}"
+    t = float(np.abs(M[:3, 3]).max())
+    if t > MAX_TRANSLATION:
+        return f"translation {t:g} is absurd in any unit (at most {MAX_TRANSLATION:g})"
+    return None
 
 
-def _check_finite(path: Path, key: str, a: np.ndarray) -> None:
+def _no_line(key: str) -> str | None:
+    return None
+
+
+def _check_finite(path: Path, key: str, a: np.ndarray, locate: Locate = _no_line) -> None:
     if not np.all(np.isfinite(a)):
-        raise InputError(path, f"'{key}' contains NaN or inf")
+        raise InputError(path, f"'{key}' contains NaN or inf", locate(key))
 
 
-def _check_K(path: Path, key: str, K: np.ndarray) -> np.ndarray:
+def _check_K(path: Path, key: str, K: np.ndarray, size: tuple[int, int], locate: Locate = _no_line) -> np.ndarray:
+    where = locate(key)
     if K.size != 9:
-        raise InputError(path, f"'{key}' must be 3x3, got {K.size} elements")
+        raise InputError(path, f"'{key}' must be 3x3, got {K.size} elements", where)
     K = K.reshape(3, 3)
-    _check_finite(path, key, K)
+    _check_finite(path, key, K, locate)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise InputError(path, f"'{key}' has a non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})")
+        raise InputError(path, f"'{key}' has a non-positive focal length (fx={K[0, 0]:g}, fy={K[1, 1]:g})", where)
     if not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0 or abs(np.linalg.det(K)) < 1e-12:
-        raise InputError(path, f"'{key}' is singular or not an upper-triangular camera matrix")
+        raise InputError(path, f"'{key}' is singular or not an upper-triangular camera matrix", where)
+    w, h = size
+    cx, cy = K[0, 2], K[1, 2]
+    mx, my = PRINCIPAL_POINT_MARGIN * w, PRINCIPAL_POINT_MARGIN * h
+    if not (-mx <= cx <= w + mx and -my <= cy <= h + my):
+        raise InputError(
+            path,
+            f"'{key}' principal point ({cx:g}, {cy:g}) lies far outside the {w}x{h} image "
+            f"(more than {PRINCIPAL_POINT_MARGIN:.0%} of its size): wrong image size or camera matrix?",
+            where,
+        )
     return K
 
 
-def _check_D(path: Path, key: str, D: np.ndarray) -> np.ndarray:
+def _check_D(path: Path, key: str, D: np.ndarray, locate: Locate = _no_line) -> np.ndarray:
     D = D.ravel()
     if D.size not in SUPPORTED_DIST_LENGTHS:
-        raise InputError(path, f"'{key}' has {D.size} coefficients; supported: 4, 5, 8, 12 or 14")
-    _check_finite(path, key, D)
+        raise InputError(path, f"'{key}' has {D.size} coefficients; supported: 4, 5, 8, 12 or 14", locate(key))
+    _check_finite(path, key, D, locate)
     return D
 
 
-def _check_rotation(path: Path, key: str, R: np.ndarray, tol: float = 1e-6) -> np.ndarray:
-    if R.size != 9:
-        raise InputError(path, f"'{key}' must be 3x3, got {R.size} elements")
-    R = R.reshape(3, 3)
-    _check_finite(path, key, R)
-    if not np.allclose(R @ R.T, np.eye(3), atol=tol) or abs(np.linalg.det(R) - 1.0) > tol:
-        raise InputError(path, f"'{key}' is not a rotation (R R^T != I or det != 1)")
-    return R
+def _check_rotation(path: Path, key: str, R: np.ndarray, locate: Locate = _no_line) -> np.ndarray:
+    problem = rotation_problem(R)
+    if problem is not None:
+        raise InputError(path, f"'{key}' {problem}", locate(key))
+    return np.asarray(R, dtype=np.float64).reshape(3, 3)
 
 
-def _check_transform(path: Path, key: str, M: np.ndarray) -> np.ndarray:
-    if M.size != 16:
-        raise InputError(path, f"'{key}' must be 4x4, got {M.size} elements")
-    M = M.reshape(4, 4)
-    _check_finite(path, key, M)
-    if not np.allclose(M[3], [0, 0, 0, 1]):
-        raise InputError(path, f"'{key}' last row must be [0, 0, 0, 1]")
-    _check_rotation(path, f"{key} rotation part", M[:3, :3])
-    return M
+def _check_transform(path: Path, key: str, M: np.ndarray, locate: Locate = _no_line) -> np.ndarray:
+    problem = transform_problem(M)
+    if problem is not None:
+        raise InputError(path, f"'{key}' {problem}", locate(key))
+    return np.asarray(M, dtype=np.float64).reshape(4, 4)
 
 
-def build_calibration(path, size, K1, D1, K2, D2, R, T, T_world_left) -> StereoCalibration:
-    """Validate raw arrays and assemble a :class:`StereoCalibration` (InputError on failure)."""
+def _check_size(path: Path | None, size, keys: tuple[str, str], locate: Locate = _no_line) -> tuple[int, int]:
+    out = []
+    for key, v in zip(keys, size):
+        where = locate(key)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise InputError(path, f"'{key}' must be a whole number of pixels, got {v!r}", where)
+        v = float(v)
+        if not np.isfinite(v):
+            raise InputError(path, f"'{key}' is {v}, not a number of pixels", where)
+        if v != np.floor(v):
+            raise InputError(path, f"'{key}' {v:g} is not a whole number of pixels", where)
+        if v <= 0:
+            raise InputError(path, f"'{key}' {v:g} is not positive", where)
+        if v > config.MAX_IMAGE_SIDE_PX:
+            raise InputError(path, f"'{key}' {v:g} exceeds the maximum image side of {config.MAX_IMAGE_SIDE_PX} px", where)
+        out.append(int(v))
+    if out[0] * out[1] > config.MAX_IMAGE_PIXELS:
+        raise InputError(
+            path, f"image size {out[0]}x{out[1]} exceeds the maximum of {config.MAX_IMAGE_PIXELS} pixels", locate(keys[0])
+        )
+    return out[0], out[1]
+
+
+def _check_lens(path: Path | None, key: str, cam: Camera, size: tuple[int, int], where: str | None) -> None:
+    """The distortion model must be invertible over the image's central region.
+
+    Garbled coefficients (a merged number, 1e15 in p1) still pass the count and finiteness
+    checks but make undistortion diverge, so every triangulated point would be wrong.
+    """
+    w, h = size
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    grid = np.array([[x, y] for x in (0.0, (w - 1) / 2.0, w - 1.0) for y in (0.0, (h - 1) / 2.0, h - 1.0)])
+    # half-way to the corners and edges: a real lens model is valid there even when its
+    # polynomial turns over near the corners (fitted on the central region only)
+    uv = centre + LENS_CHECK_REACH * (grid - centre)
+    err = cam.round_trip_error(uv)
+    bad = ~(err <= LENS_CHECK_TOL_PX)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        off = "NaN" if not np.isfinite(err[i]) else f"{err[i]:.3g} px"
+        raise InputError(
+            path,
+            f"'{key}' distortion cannot be inverted at pixel ({uv[i, 0]:.0f}, {uv[i, 1]:.0f}) "
+            f"(round trip off by {off}): garbled or extreme coefficients",
+            where,
+        )
+
+
+def build_calibration(
+    path, size, K1, D1, K2, D2, R, T, T_world_left, *,
+    names: dict[str, str] | None = None, locate: Locate | None = None,
+) -> StereoCalibration:
+    """Validate raw arrays and assemble a :class:`StereoCalibration`.
+
+    Parameters
+    ----------
+    path : path-like or None
+        The file the values came from (named in messages).
+    size : (width, height)
+        Whole numbers of pixels, at most :data:`config.MAX_IMAGE_SIDE_PX` each and
+        :data:`config.MAX_IMAGE_PIXELS` together.
+    K1, D1, K2, D2, R, T, T_world_left : array_like (T_world_left may be None)
+        As in the FileStorage layout (``docs/formats.md``).
+    names : dict, optional
+        The file's own names for these keys, for messages (``{"D1": "kc_left", ...}`` for a
+        Bouguet file); a key not in it is named as above (``image_width`` and
+        ``image_height`` for the size).
+    locate : callable, optional
+        ``locate(key)`` -> ``"line N"`` or None, for messages.
+
+    Returns
+    -------
+    StereoCalibration
+
+    Raises
+    ------
+    InputError
+        The first check that fails, naming the key.
+    """
     path = Path(path) if path is not None else None
-    if size[0] <= 0 or size[1] <= 0:
-        raise InputError(path, f"image size {size[0]}x{size[1]} is not positive")
-    K1 = _check_K(path, "K1", np.asarray(K1, dtype=np.float64))
-    K2 = _check_K(path, "K2", np.asarray(K2, dtype=np.float64))
-    D1 = _check_D(path, "D1", np.asarray(D1, dtype=np.float64))
-    D2 = _check_D(path, "D2", np.asarray(D2, dtype=np.float64))
-    R = _check_rotation(path, "R", np.asarray(R, dtype=np.float64))
+    nm = names or {}
+    base = locate or _no_line
+
+    def n(key: str) -> str:
+        return nm.get(key, key)
+
+    def loc(name: str) -> str | None:
+        inverse = {v: k for k, v in nm.items()}
+        return base(inverse.get(name, name))
+
+    # huge finite values (1e200) overflow in the checks: they fail them, quietly
+    with np.errstate(all="ignore"):
+        return _build(path, size, K1, D1, K2, D2, R, T, T_world_left, n, loc)
+
+
+def _build(path, size, K1, D1, K2, D2, R, T, T_world_left, n: Callable[[str], str], loc: Locate) -> StereoCalibration:
+    size = _check_size(path, size, (n("image_width"), n("image_height")), loc)
+    K1 = _check_K(path, n("K1"), np.asarray(K1, dtype=np.float64), size, loc)
+    K2 = _check_K(path, n("K2"), np.asarray(K2, dtype=np.float64), size, loc)
+    D1 = _check_D(path, n("D1"), np.asarray(D1, dtype=np.float64), loc)
+    D2 = _check_D(path, n("D2"), np.asarray(D2, dtype=np.float64), loc)
+    R = _check_rotation(path, n("R"), np.asarray(R, dtype=np.float64), loc)
     T = np.asarray(T, dtype=np.float64).ravel()
     if T.size != 3:
-        raise InputError(path, f"'T' must have 3 elements, got {T.size}")
-    _check_finite(path, "T", T)
-    if np.linalg.norm(T) == 0:
-        raise InputError(path, "'T' is zero: the cameras have no baseline")
-    Tw = None if T_world_left is None else _check_transform(path, "T_world_left", np.asarray(T_world_left, dtype=np.float64))
-    return StereoCalibration(
-        image_size=(int(size[0]), int(size[1])),
-        left=Camera(K1, D1),
-        right=Camera(K2, D2),
-        R=R,
-        T=T,
-        T_world_left=Tw,
-        source=path,
+        raise InputError(path, f"'{n('T')}' must have 3 elements, got {T.size}", loc(n("T")))
+    _check_finite(path, n("T"), T, loc)
+    if not np.any(T):
+        raise InputError(path, f"'{n('T')}' is zero: the cameras have no baseline", loc(n("T")))
+    if np.abs(T).max() > MAX_TRANSLATION:
+        raise InputError(
+            path, f"'{n('T')}' baseline {np.abs(T).max():g} is absurd in any unit (at most {MAX_TRANSLATION:g})", loc(n("T"))
+        )
+    Tw = None
+    if T_world_left is not None:
+        Tw = _check_transform(path, n("T_world_left"), np.asarray(T_world_left, dtype=np.float64), loc)
+    left, right = Camera(K1, D1), Camera(K2, D2)
+    _check_lens(path, n("D1"), left, size, loc(n("D1")))
+    _check_lens(path, n("D2"), right, size, loc(n("D2")))
+    return StereoCalibration(image_size=size, left=left, right=right, R=R, T=T, T_world_left=Tw, source=path)
+
+
+# --- OpenCV FileStorage ------------------------------------------------------------------
+
+
+def _load_filestorage(path: Path) -> StereoCalibration:
+    v = read_filestorage(path)
+    m = v.mats
+    return build_calibration(
+        path, v.size, m["K1"], m["D1"], m["K2"], m["D2"], m["R"], m["T"], m["T_world_left"], locate=v.locate,
     )
 
 
+# --- Bouguet .mat ------------------------------------------------------------------------
+
+
+def _mat_error(path: Path, exc: BaseException) -> InputError:
+    if isinstance(exc, NotImplementedError):
+        return InputError(path, "MATLAB v7.3 (HDF5) .mat files are not supported; save with -v7")
+    first = " ".join(str(exc).split())[:80]
+    return InputError(path, f"not a readable MATLAB .mat file ({type(exc).__name__}{': ' + first if first else ''})")
+
+
+_KIND_NAMES = {"U": "a string", "S": "a string", "O": "a cell array", "V": "a struct", "b": "a logical array", "c": "a complex array"}
+
+
+def _mat_field(path: Path, m: dict, key: str) -> np.ndarray | None:
+    """One Bouguet field as a flat float64 array, its type, size and values checked."""
+    if key not in m:
+        if key in _BOUGUET_OPTIONAL:
+            return None
+        raise InputError(path, f"missing '{key}'")
+    v = m[key]
+    if isinstance(v, str):  # what the MAT v5 reader found instead of numbers
+        raise InputError(path, f"'{key}' {v}")
+    if not isinstance(v, np.ndarray):
+        raise InputError(path, f"'{key}' is a {type(v).__name__}, not a numeric array")
+    if v.dtype.kind not in "fiu":
+        raise InputError(path, f"'{key}' is {_KIND_NAMES.get(v.dtype.kind, f'of type {v.dtype}')}, not a numeric array")
+    if v.dtype.kind != "f" and key not in ("nx", "ny"):
+        # Bouguet's toolbox writes doubles: an integer array is a converted or damaged file
+        raise InputError(path, f"'{key}' holds {v.dtype} integers, not floating-point numbers")
+    if sum(d > 1 for d in v.shape) > 1:
+        raise InputError(path, f"'{key}' has shape {'x'.join(map(str, v.shape))}, not a vector")
+    a = v.astype(np.float64).ravel()
+    sizes = BOUGUET_FIELDS[key] or SUPPORTED_DIST_LENGTHS
+    if a.size not in sizes:
+        shape = "x".join(str(d) for d in v.shape) or "scalar"
+        want = ", ".join(str(s) for s in sizes[:-1]) + (" or " if len(sizes) > 1 else "") + str(sizes[-1])
+        raise InputError(path, f"'{key}' must have {want} element(s), got {shape}")
+    _check_finite(path, key, a)
+    return a
+
+
+def _read_mat_v5(path: Path, raw: bytes) -> dict[str, np.ndarray | str] | None:
+    """The Bouguet fields of a MAT v5 file (see :mod:`throwcli.io.matv5`); None if not v5."""
+    if len(raw) < 128:
+        # even MAT v4, 20 header bytes per variable, needs more for a dozen fields
+        raise InputError(path, "not a readable MATLAB .mat file (shorter than a MAT file header: truncated?)")
+    if not is_mat_v5(raw):
+        return None  # MAT v4 (uncompressed: bounded by the file size) or not a .mat at all
+    try:
+        out, names = read_mat_v5(raw, BOUGUET_FIELDS, MAX_MATRIX_ELEMENTS, _MAX_MAT_FIELD_BYTES)
+    except MatFormatError as exc:
+        raise InputError(path, exc.problem) from None
+    for key in _BOUGUET_OPTIONAL - set(out):
+        # an optional field's absence is quiet, so a look-alike of it is an error
+        close = [k for k in names if k not in BOUGUET_FIELDS and difflib.SequenceMatcher(None, k.lower(), key).ratio() >= 0.8]
+        if close:
+            raise InputError(path, f"unknown variable '{close[0]}': a garbled '{key}'? (fix or remove it)")
+    return out
+
+
+def _load_bouguet(path: Path) -> StereoCalibration:
+    import warnings
+
+    import scipy.io
+
+    raw = read_calibration_bytes(path, MAX_MAT_BYTES)
+    m = _read_mat_v5(path, raw)
+    if m is None:
+        try:
+            with warnings.catch_warnings():
+                # scipy warns "returned data may be corrupt" and goes on: not here
+                warnings.simplefilter("error")
+                m = scipy.io.loadmat(io.BytesIO(raw), variable_names=list(BOUGUET_FIELDS))
+        except MemoryError:
+            raise InputError(path, "not a readable MATLAB .mat file (declares more data than it holds)") from None
+        except Exception as exc:  # scipy raises many types (ValueError, TypeError, OSError, ...) for corrupt files
+            raise _mat_error(path, exc) from None
+
+    f = {key: _mat_field(path, m, key) for key in BOUGUET_FIELDS}
+    size = _check_size(path, (f["nx"][0], f["ny"][0]), ("nx", "ny"))
+    cams = []
+    for side in ("left", "right"):
+        fc, cc, kc = f[f"fc_{side}"], f[f"cc_{side}"], f[f"kc_{side}"]
+        alpha = f[f"alpha_c_{side}"]
+        alpha = np.zeros(1) if alpha is None else alpha
+        # the camera-matrix checks in Bouguet's terms, so messages name his fields
+        if fc[0] <= 0 or fc[1] <= 0:
+            raise InputError(path, f"'fc_{side}' has a non-positive focal length (fx={fc[0]:g}, fy={fc[1]:g})")
+        with np.errstate(over="ignore"):
+            K = np.array([[fc[0], fc[0] * alpha[0], cc[0]], [0.0, fc[1], cc[1]], [0.0, 0.0, 1.0]])
+        if not np.all(np.isfinite(K)):
+            raise InputError(path, f"'alpha_c_{side}' makes the skew fc * alpha_c overflow")
+        try:
+            _check_K(path, "K", K, size)
+        except InputError as exc:
+            raise InputError(path, exc.problem.replace("'K'", f"'cc_{side}'")) from None
+        cams.append((K, kc))
+    R = rodrigues(f["om"])
+    return build_calibration(
+        path, size, cams[0][0], cams[0][1], cams[1][0], cams[1][1], R, f["T"], None, names=_BOUGUET_NAMES,
+    )
+
+
+# --- writing -----------------------------------------------------------------------------
+
+
 def save_calibration(path: str | Path, calib: StereoCalibration) -> None:
-    """Write a calibration as OpenCV FileStorage (format from the suffix), atomically."""
+    """Write a calibration as OpenCV FileStorage (format from the suffix), atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        ``.yaml``/``.yml``, ``.json`` or ``.xml``.
+    calib : StereoCalibration
+    """
     import cv2
 
     path = Path(path)
@@ -232,7 +495,13 @@ def _fs_format(suffix: str) -> int:
 
 
 def save_bouguet_mat(path: str | Path, calib: StereoCalibration) -> None:
-    """Write a calibration in Bouguet's ``Calib_Results_stereo.mat`` layout (5-coefficient kc)."""
+    """Write a calibration in Bouguet's ``Calib_Results_stereo.mat`` layout (5-coefficient kc).
+
+    Parameters
+    ----------
+    path : path-like
+    calib : StereoCalibration
+    """
     import cv2
     import scipy.io
 

@@ -24,6 +24,7 @@ import pandas as pd
 from throwcli import config
 from throwcli.errors import InputError, ParameterError
 from throwcli.io.table import read_numeric_csv
+from throwcli.io.tracks import FRAME_LIMIT, check_csv_shape, check_fps
 
 REQUIRED = ("trajectory", "index", "x", "y", "z")
 
@@ -129,8 +130,9 @@ def database_from_arrays(trajectories, ids=None, fps: float | None = None) -> Re
     return ReferenceDB(ids, pos, lengths, fps)
 
 
-def _numeric(df: pd.DataFrame, col: str, path: Path, traj: pd.Series, lines: np.ndarray) -> np.ndarray:
-    """Parse one column; the first empty, non-numeric or non-finite cell is an InputError."""
+def _numeric(df: pd.DataFrame, col: str, path: Path, traj: pd.Series, lines: np.ndarray, limit: float | None = None) -> np.ndarray:
+    """Parse one column; the first empty, non-numeric or non-finite cell, or one beyond
+    ``limit`` in magnitude, is an InputError."""
     raw = df[col].astype(str).str.strip()
     vals = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=np.float64, copy=True)
     bad = ~np.isfinite(vals)
@@ -144,6 +146,12 @@ def _numeric(df: pd.DataFrame, col: str, path: Path, traj: pd.Series, lines: np.
         else:
             what = f"{col} is not finite: '{cell}'"
         raise InputError(path, what, where=f"trajectory {traj.iloc[i]}, line {lines[i]}")
+    if limit is not None:
+        far = np.flatnonzero(np.abs(vals) > limit)
+        if len(far):
+            i = int(far[0])
+            raise InputError(path, f"{col} = {raw.iloc[i]} is implausible: positions lie within {limit:g} m of the world origin "
+                             "(config.MAX_POSITION_M; wrong units?)", where=f"trajectory {traj.iloc[i]}, line {lines[i]}")
     return vals
 
 
@@ -159,17 +167,23 @@ def _sort_key(ids: list[str]):
 def resample_trajectory(t: np.ndarray, p: np.ndarray, fps: float, method: str = "linear") -> np.ndarray:
     """Resample positions ``p`` sampled at times ``t`` onto ``t[0] + j / fps``, ``j = 0, 1, ...``.
 
-    The grid ends at the last sample (no extrapolation). ``method`` is ``linear``
+    The grid ends at the last sample (no extrapolation); its length is
+    :func:`resampled_length`. ``method`` is ``linear``
     (:func:`numpy.interp` per axis) or ``cubic`` (a not-a-knot cubic spline,
     :class:`scipy.interpolate.CubicSpline`; falls back to linear below four samples).
     """
-    n_out = int(np.floor((t[-1] - t[0]) * fps + 1e-6)) + 1
+    n_out = resampled_length(t, fps)
     tg = t[0] + np.arange(n_out) / fps
     if method == "cubic" and len(t) >= 4:
         from scipy.interpolate import CubicSpline
 
         return CubicSpline(t, p, axis=0)(tg)
     return np.column_stack([np.interp(tg, t, p[:, a]) for a in range(3)])
+
+
+def resampled_length(t: np.ndarray, fps: float) -> int:
+    """Samples of :func:`resample_trajectory`'s grid ``t[0] + j / fps`` up to ``t[-1]``."""
+    return int(np.floor((t[-1] - t[0]) * fps + 1e-6)) + 1
 
 
 def load_database(path: str | Path, fps: float | None = None, resample: str | None = None) -> ReferenceDB:
@@ -195,18 +209,27 @@ def load_database(path: str | Path, fps: float | None = None, resample: str | No
     Raises
     ------
     ParameterError
-        ``resample`` not one of :data:`throwcli.config.DB_RESAMPLES`.
+        ``resample`` not one of :data:`throwcli.config.DB_RESAMPLES`; ``fps`` not finite or
+        outside :data:`throwcli.config.PREDICT_FPS_RANGE`.
     InputError
-        (exit 3) naming the file, the trajectory and the file line: missing columns, empty,
-        non-numeric or non-finite cells, duplicate (trajectory, index), gaps in index,
-        non-integer index, fewer than two positions, non-increasing t.
+        (exit 3) naming the file, the trajectory and the file line: missing or duplicate
+        columns, empty, non-numeric or non-finite cells, duplicate (trajectory, index), gaps
+        in index, non-integer index (or one beyond 2^53), fewer than two positions,
+        non-increasing t; and the plausibility bounds, checked before anything is allocated:
+        |x|, |y|, |z| at most :data:`throwcli.config.MAX_POSITION_M`, a trajectory's t span
+        at most :data:`throwcli.config.MAX_FLIGHT_S`, the rate t implies (without ``fps``)
+        within :data:`throwcli.config.PREDICT_FPS_RANGE`, and at most
+        :data:`throwcli.config.DB_MAX_POSITIONS` positions after resampling and padding.
     """
     path = Path(path)
     resample = (resample or config.DB_RESAMPLE).lower()
     if resample not in config.DB_RESAMPLES:
         raise ParameterError("resample", f"must be one of {', '.join(config.DB_RESAMPLES)}; got '{resample}'")
+    if fps is not None:
+        fps = check_fps(fps)
     # the reader checks the file and the header; the cells are judged below, by trajectory
     df = read_numeric_csv(path, required=[])
+    check_csv_shape(path, REQUIRED + ("t",))
     # the file lines leave the table's attrs: pandas compares attrs in later operations
     lines = np.asarray(df.attrs.pop("lines"), dtype=np.int64)
     df.columns = [str(c).lower() for c in df.columns]
@@ -221,12 +244,13 @@ def load_database(path: str | Path, fps: float | None = None, resample: str | No
         i = int(np.flatnonzero(empty)[0])
         raise InputError(path, "trajectory id is empty", where=f"line {lines[i]}")
     index = _numeric(df, "index", path, traj, lines)
-    nonint = index != np.round(index)
+    nonint = (index != np.round(index)) | (np.abs(index) > FRAME_LIMIT)
     if nonint.any():
         i = int(np.flatnonzero(nonint)[0])
-        raise InputError(path, f"index is not an integer: '{df['index'].iloc[i]}'", where=f"trajectory {traj.iloc[i]}, line {lines[i]}")
+        what = "not an integer" if index[i] != np.round(index[i]) else "out of range (|index| <= 2^53)"
+        raise InputError(path, f"index is {what}: '{df['index'].iloc[i]}'", where=f"trajectory {traj.iloc[i]}, line {lines[i]}")
     index = index.astype(np.int64)
-    xyz = np.column_stack([_numeric(df, c, path, traj, lines) for c in ("x", "y", "z")])
+    xyz = np.column_stack([_numeric(df, c, path, traj, lines, limit=config.MAX_POSITION_M) for c in ("x", "y", "z")])
     has_t = "t" in df.columns
     tt = _numeric(df, "t", path, traj, lines) if has_t else None
 
@@ -261,27 +285,52 @@ def load_database(path: str | Path, fps: float | None = None, resample: str | No
     # after the sort, trajectory code g occupies rows starts[g]:starts[g + 1]
     starts = np.concatenate([[0], np.cumsum(counts)])
     p_s = xyz[order]
-    trajs: list[np.ndarray] = []
+    # first the plan (which trajectories are resampled, to how many samples), judged against
+    # the bounds; only then anything the size of the plan is allocated
+    out_len = counts.astype(np.int64)
+    to_resample = np.zeros(len(uniques), dtype=bool)
     inferred_rates = []
     for g in range(len(uniques)):
         a, b = starts[g], starts[g + 1]
-        p = p_s[a:b]
         if has_t:
             t = t_s[a:b]
+            span = float(t[-1] - t[0])
+            if span > config.MAX_FLIGHT_S:
+                j = a + (b - 1 - a if t[-1] - np.median(t) >= np.median(t) - t[0] else 0)
+                raise InputError(path, f"t = {str(df['t'].iloc[order[j]]).strip()} makes the trajectory span {span:g} s; a flight lasts at most "
+                                 f"{config.MAX_FLIGHT_S:g} s (config.MAX_FLIGHT_S)", where=f"trajectory {uniques[g]}, line {l_s[j]}")
             steps = np.diff(t)
             inferred_rates.append(1.0 / float(np.median(steps)))
             if fps is not None:
                 on_grid = np.abs((t - t[0]) * fps - (i_s[a:b] - i_s[a])).max() <= 1e-3
                 if not on_grid:
-                    p = resample_trajectory(t, p, fps, resample)
-                    if len(p) < 2:
+                    to_resample[g] = True
+                    out_len[g] = resampled_length(t, fps)
+                    if out_len[g] < 2:
                         raise InputError(path, f"shorter than two frames at {fps:g} fps after resampling", where=f"trajectory {uniques[g]}, line {l_s[a]}")
-        trajs.append(p)
-    perm = _sort_key(uniques)
     if fps is None and has_t:
         fps_out: float | None = float(np.median(inferred_rates))
+        lo, hi = config.PREDICT_FPS_RANGE
+        if not lo <= fps_out <= hi:
+            raise InputError(path, f"the steps of t imply {fps_out:g} fps (median over trajectories); prediction works at {lo:g} to {hi:g} fps "
+                             "(config.PREDICT_FPS_RANGE): a unit error in t?")
     else:
         fps_out = fps
+    cells = len(uniques) * int(out_len.max())
+    if cells > config.DB_MAX_POSITIONS:
+        g = int(np.argmax(out_len))
+        rate = f" at {fps:g} fps" if to_resample[g] else ""
+        raise InputError(path, f"{len(uniques)} trajectories padded to the longest ({int(out_len[g])} samples{rate}) make {cells} positions; "
+                         f"a database holds at most {config.DB_MAX_POSITIONS} (config.DB_MAX_POSITIONS)",
+                         where=f"trajectory {uniques[g]}, line {l_s[starts[g]]}")
+    trajs: list[np.ndarray] = []
+    for g in range(len(uniques)):
+        a, b = starts[g], starts[g + 1]
+        p = p_s[a:b]
+        if to_resample[g]:
+            p = resample_trajectory(t_s[a:b], p, fps, resample)
+        trajs.append(p)
+    perm = _sort_key(uniques)
     db = database_from_arrays([trajs[j] for j in perm], ids=[uniques[j] for j in perm], fps=fps_out)
     db.source = path
     return db

@@ -77,6 +77,11 @@ def read_numeric_csv(
             if np.any(vals != np.round(vals)):
                 i = int(np.flatnonzero(vals != np.round(vals))[0])
                 raise InputError(path, f"'{df[col].iloc[i]}' in column '{col}' is not an integer", f"line {lines[i]}")
+            # beyond 2**53 a float64 no longer holds every integer, and past 2**63 the cast wraps
+            huge = np.abs(vals) > 2.0**53
+            if huge.any():
+                i = int(np.flatnonzero(huge)[0])
+                raise InputError(path, f"'{df[col].iloc[i]}' in column '{col}' is too large an integer", f"line {lines[i]}")
             out[col] = vals.astype(np.int64)
         else:
             out[col] = vals
@@ -92,7 +97,8 @@ def read_numeric_csv(
 
 def _data_line_numbers(path: Path, n: int) -> np.ndarray:
     nums = []
-    with path.open() as fh:
+    # pandas has decoded the file as UTF-8 already; the locale's encoding must not matter here
+    with path.open(encoding="utf-8", errors="replace") as fh:
         next(fh, None)
         for i, line in enumerate(fh, start=2):
             if line.strip():
@@ -106,8 +112,9 @@ def _data_line_numbers(path: Path, n: int) -> np.ndarray:
 def read_rows(path: str | Path, required: list[str]) -> Iterator[tuple[int, dict[str, str]]]:
     """The rows of a CSV as stripped strings of the ``required`` columns, with file lines.
 
-    Blank lines are skipped; a row shorter than the header reads as empty cells. The file's
-    problems (empty, undecodable, missing columns) raise :class:`InputError` before the
+    The file is UTF-8, with or without a byte-order mark. Blank lines are skipped; a row
+    shorter than the header reads as empty cells. The file's problems (empty, unreadable,
+    not UTF-8, missing columns) raise :class:`InputError` before the
     first row is returned; judging the cells is the caller's job.
 
     Yields
@@ -117,7 +124,8 @@ def read_rows(path: str | Path, required: list[str]) -> Iterator[tuple[int, dict
     """
     path = Path(path)
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
+        # utf-8-sig: a byte-order mark is accepted, as pandas accepts it for the other tables
+        with path.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(fh)
             try:
                 header = [h.strip() for h in next(reader)]
@@ -135,3 +143,5 @@ def read_rows(path: str | Path, required: list[str]) -> Iterator[tuple[int, dict
         raise InputError(path, f"not a readable CSV (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
     except csv.Error as exc:
         raise InputError(path, f"not a readable CSV ({exc})") from None
+    except OSError as exc:
+        raise InputError(path, f"cannot read the file ({exc.strerror or exc})") from None

@@ -31,7 +31,8 @@ _COLOURS = ["tab:blue", "tab:green", "tab:orange", "tab:red", "tab:purple", "tab
 
 def _save(fig, path: Path) -> Path:
     path = Path(path)
-    with atomic_path(path) as tmp:
+    # the format is named, so the temporary need not end in .png (no glob takes it for a figure)
+    with atomic_path(path, keep_suffix=False) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
     plt.close(fig)
     return path

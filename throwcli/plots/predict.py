@@ -16,7 +16,8 @@ from throwcli.io.atomic import atomic_path  # noqa: E402
 
 def _save(fig, path: Path) -> Path:
     path = Path(path)
-    with atomic_path(path) as tmp:
+    # the format is named, so the temporary need not end in .png (no glob takes it for a figure)
+    with atomic_path(path, keep_suffix=False) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return path

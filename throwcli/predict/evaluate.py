@@ -40,11 +40,11 @@ import pandas as pd
 
 from throwcli import config
 from throwcli.config import PredictParams
-from throwcli.errors import InputError
+from throwcli.errors import InputError, ParameterError
 from throwcli.io.atomic import write_csv
 from throwcli.io.database import ReferenceDB, load_database
 from throwcli.io.flight import load_settings
-from throwcli.io.tracks import load_observation, load_truth
+from throwcli.io.tracks import check_fps, load_observation, load_truth
 from throwcli.predict.baselines import BASELINES, baseline_predict
 from throwcli.predict.catchzone import catch_zone_entry, interpolate_path
 from throwcli.predict.predictor import Predictor
@@ -165,11 +165,15 @@ def predict_with(method: Method, q: Query, n: int, predictor: Predictor | None, 
     return end, icpt
 
 
-def _flight_queries(folder: Path) -> tuple[list[Query], float]:
+def _flight_queries(folder: Path, warn=None) -> tuple[list[Query], float]:
     """The truth query of a flight folder (and its detected tracks, where ``results/<flight>/``
     has them), at the flight's frame rate."""
     folder = Path(folder)
     fps = load_settings(folder / "flight.toml").fps
+    lo, hi = config.PREDICT_FPS_RANGE
+    if not lo <= fps <= hi:
+        raise InputError(folder / "flight.toml", f"fps = {fps:g} is outside the rates prediction works at ({lo:g} to {hi:g} fps, "
+                         "config.PREDICT_FPS_RANGE)", where="key fps")
     tpath = folder / "truth.csv"
     if not tpath.is_file():
         raise InputError(folder, "no truth.csv to evaluate against")
@@ -181,6 +185,9 @@ def _flight_queries(folder: Path) -> tuple[list[Query], float]:
     tracks = Path("results") / folder.name / "tracks.csv"
     if tracks.is_file():
         ob = load_observation(tracks, fps)
+        for w in ob.warnings:
+            if warn is not None:
+                warn(f"warning: {w}")
         grid = np.full((f1 - f0 + 1, 3), np.nan)
         inside = (ob.frames >= f0) & (ob.frames <= f1)
         grid[ob.frames[inside] - f0] = ob.positions[inside]
@@ -199,6 +206,7 @@ def run_evaluation(
     radius: float = config.CATCH_ZONE_RADIUS,
     methods: dict[str, Method] | None = None,
     progress=None,
+    warn=None,
 ) -> EvaluationResult:
     """Run the evaluation and write ``evaluation.csv`` and ``evaluation_queries.csv``.
 
@@ -223,21 +231,41 @@ def run_evaluation(
         Default :func:`default_methods`.
     progress : callable(done, total), optional
         Called once per query.
+    warn : callable(str), optional
+        Receives one line per warning about an input (e.g. rows of a tracks.csv not used).
 
     Returns
     -------
     EvaluationResult
+
+    Raises
+    ------
+    ParameterError
+        ``fps`` (not finite or outside :data:`config.PREDICT_FPS_RANGE`), ``catch_centre`` or
+        ``catch_radius`` (as :meth:`PredictParams.validate`), ``max_queries`` (negative) or
+        ``ns`` (empty, or a count below 2).
+    InputError
+        A flight or the database (exit 3).
     """
     t_start = time.perf_counter()
+    # the options first, before any file is read: every number finite and in range
+    if fps is not None:
+        fps = check_fps(fps)
+    centre = PredictParams(catch_centre=centre, catch_radius=radius).validate().catch_centre
+    if isinstance(max_queries, bool) or not isinstance(max_queries, (int, np.integer)) or max_queries < 0:
+        raise ParameterError("max_queries", f"must be an integer >= 0; got {max_queries!r}")
+    if not len(ns) or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2 for n in ns):
+        raise ParameterError("ns", f"must be observed counts, integers >= 2; got {list(ns)}")
     methods = methods or default_methods()
     flight_q: list[Query] = []
     flight_fps = None
     for f in flights:
-        qs, ffps = _flight_queries(f)
+        qs, ffps = _flight_queries(f, warn)
         flight_fps = flight_fps or ffps
         flight_q.extend(qs)
-    db = load_database(db_path, fps=fps or flight_fps)
-    dfps = float(fps or flight_fps or db.fps or config.DEFAULT_FPS)
+    rate = fps if fps is not None else flight_fps
+    db = load_database(db_path, fps=rate)
+    dfps = float(rate if rate is not None else (db.fps or config.DEFAULT_FPS))
     T = db.n_trajectories
     pick = np.arange(T) if max_queries == 0 or max_queries >= T else np.unique(np.linspace(0, T - 1, max_queries).round().astype(int))
     queries = [Query("loo", db.ids[i], db.trajectory(i).copy(), db.trajectory(i), dfps, exclude=int(i)) for i in pick]

@@ -208,8 +208,18 @@ def _dlt(xl, yl, xr, yr, R, T, X):
         A[3, j] = yr * R[2, j] - R[1, j]
     A[2, 3] = xr * T[2] - T[0]
     A[3, 3] = yr * T[2] - T[1]
+    if not np.all(np.isfinite(A)):  # a ray that did not undistort: Numba's SVD would raise
+        X[0] = np.nan
+        X[1] = np.nan
+        X[2] = np.nan
+        return
     _, _, vt = np.linalg.svd(A)
     w = vt[3, 3]
+    if w == 0.0:  # a point at infinity (parallel rays, absurd T): no position
+        X[0] = np.nan
+        X[1] = np.nan
+        X[2] = np.nan
+        return
     X[0] = vt[3, 0] / w
     X[1] = vt[3, 1] / w
     X[2] = vt[3, 2] / w

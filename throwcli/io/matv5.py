@@ -1,0 +1,167 @@
+"""A bounded reader for the few small numeric variables wanted from a MATLAB v5 ``.mat`` file.
+
+Bouguet's ``Calib_Results_stereo.mat`` is read here rather than by ``scipy.io.loadmat``: a
+compressed variable of a few KB can inflate to gigabytes and scipy inflates every variable
+it walks past (even those it is asked to skip), and some corrupt elements crash its
+compiled reader. Here only a bounded prefix of each compressed variable is inflated to learn
+its name, a wanted variable must inflate to at most ``max_bytes``, and every sub-element of
+a wanted one is checked (type, size) before its numbers are decoded.
+
+Layout: MATLAB's "MAT-File Format" (128-byte header, then tagged miMATRIX or miCOMPRESSED
+elements; a miMATRIX holds array flags, dimensions, name and the real part).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from collections.abc import Collection
+
+import numpy as np
+
+# data types of the real part -> numpy codes; array classes
+_MI_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 9: "f8", 12: "i8", 13: "u8"}
+# numeric array classes -> the numpy type of the values (the stored data type may be smaller:
+# MATLAB writes an integral double array as uint8, say)
+_MX_NUMERIC = {6: "f8", 7: "f4", 8: "i1", 9: "u1", 10: "i2", 11: "u2", 12: "i4", 13: "u4", 14: "i8", 15: "u8"}
+_MX_NAMES = {1: "a cell array", 2: "a struct", 3: "an object", 4: "a string", 5: "a sparse matrix"}
+_MI_MATRIX, _MI_COMPRESSED = 14, 15
+
+
+class MatFormatError(Exception):
+    """The file does not parse as MAT v5; :attr:`problem` says where, in a few words."""
+
+    def __init__(self, problem: str):
+        self.problem = problem
+        super().__init__(problem)
+
+
+class _Corrupt(Exception):
+    pass
+
+
+def is_mat_v5(raw: bytes) -> bool:
+    """Whether ``raw`` starts with a MAT v5 (or v7.3) header (its endian indicator)."""
+    return len(raw) >= 128 and raw[126:128] in (b"IM", b"MI")
+
+
+def _subelement(buf: bytes, off: int, bo: str) -> tuple[int, bytes, int]:
+    """One sub-element: its data type, its data, and the offset after it (padded to 8)."""
+    if off + 8 > len(buf):
+        raise _Corrupt
+    (tag,) = struct.unpack_from(bo + "I", buf, off)
+    if tag >> 16:  # small data element: size in the upper half, data in the tag's second word
+        n, mi = tag >> 16, tag & 0xFFFF
+        if n > 4:
+            raise _Corrupt
+        return mi, buf[off + 4 : off + 4 + n], off + 8
+    mi, n = struct.unpack_from(bo + "II", buf, off)
+    if off + 8 + n > len(buf):
+        raise _Corrupt
+    return mi, buf[off + 8 : off + 8 + n], off + 8 + ((n + 7) // 8) * 8
+
+
+def _name(matrix: bytes, bo: str) -> str:
+    _, _, off = _subelement(matrix, 8, bo)  # array flags
+    _, _, off = _subelement(matrix, off, bo)  # dimensions
+    _, name, _ = _subelement(matrix, off, bo)
+    return name.decode("latin-1")
+
+
+def _array(matrix: bytes, bo: str, max_elements: int) -> np.ndarray | str:
+    """A miMATRIX element as an array of its MATLAB class, or what is wrong with it (``"is a struct, ..."``)."""
+    mi, flags, off = _subelement(matrix, 8, bo)
+    if mi != 6 or len(flags) != 8:
+        raise _Corrupt
+    (word,) = struct.unpack_from(bo + "I", flags, 0)
+    cls = word & 0xFF
+    if cls not in _MX_NUMERIC:
+        return f"is {_MX_NAMES.get(cls, f'of MATLAB class {cls}')}, not a numeric array"
+    if word & 0x0800:
+        return "is a complex array, not a real one"
+    if word & 0x0200:
+        return "is a logical array, not a numeric one"
+    mi, dims_raw, off = _subelement(matrix, off, bo)
+    if mi != 5 or len(dims_raw) % 4 or not dims_raw:
+        raise _Corrupt
+    dims = struct.unpack(f"{bo}{len(dims_raw) // 4}i", dims_raw)
+    if min(dims) < 0:
+        raise _Corrupt
+    if int(np.prod(dims, dtype=np.float64)) > max_elements:
+        return f"has shape {'x'.join(map(str, dims))}; at most {max_elements} numbers are expected"
+    _, _, off = _subelement(matrix, off, bo)  # name
+    mi, data, _ = _subelement(matrix, off, bo)
+    count = int(np.prod(dims))
+    if mi not in _MI_DTYPES:
+        raise _Corrupt
+    dt = np.dtype(bo + _MI_DTYPES[mi])
+    if len(data) != count * dt.itemsize:
+        raise _Corrupt
+    return np.frombuffer(data, dtype=dt, count=count).astype(_MX_NUMERIC[cls]).reshape(dims, order="F")
+
+
+def read_mat_v5(
+    raw: bytes, wanted: Collection[str], max_elements: int, max_bytes: int,
+) -> tuple[dict[str, np.ndarray | str], list[str]]:
+    """The wanted numeric variables of a MAT v5 file.
+
+    Parameters
+    ----------
+    raw : bytes
+        The whole file (:func:`is_mat_v5` true).
+    wanted : collection of str
+        Variable names to decode; all others are skipped unread.
+    max_elements : int
+        A wanted variable with more elements is reported, not decoded.
+    max_bytes : int
+        A wanted compressed variable that inflates to more is an error.
+
+    Returns
+    -------
+    values : dict
+        Name -> array in MATLAB's shape and class (double -> float64, int8 -> int8, ...),
+        or a string saying what the variable is
+        instead (``"is a cell array, not a numeric array"``); absent names are absent.
+    names : list of str
+        Every variable name in the file, in order.
+
+    Raises
+    ------
+    MatFormatError
+        v7.3 (HDF5) files, truncated or corrupt elements, repeated or oversized wanted ones.
+    """
+    bo = "<" if raw[126:128] == b"IM" else ">"
+    (version,) = struct.unpack_from(bo + "H", raw, 124)
+    if version == 0x0200:
+        raise MatFormatError("MATLAB v7.3 (HDF5) .mat files are not supported; save with -v7")
+    out: dict[str, np.ndarray | str] = {}
+    names: list[str] = []
+    pos = 128
+    while pos + 8 <= len(raw):
+        mdtype, nbytes = struct.unpack_from(bo + "II", raw, pos)
+        end = pos + 8 + nbytes
+        if end > len(raw):
+            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} runs past the end: truncated?)")
+        try:
+            if mdtype == _MI_COMPRESSED:
+                z = zlib.decompressobj()
+                matrix = z.decompress(raw[pos + 8 : end], 512)
+                name = _name(matrix, bo)
+                if name in wanted:
+                    matrix += z.decompress(z.unconsumed_tail, max_bytes)
+                    if z.unconsumed_tail or len(matrix) > max_bytes:
+                        raise MatFormatError(f"'{name}' holds more than {max_bytes} bytes; at most {max_elements} numbers are expected")
+            elif mdtype == _MI_MATRIX:
+                matrix = raw[pos:end]
+                name = _name(matrix, bo)
+            else:
+                name = ""
+            names.append(name)
+            if name in wanted:
+                if name in out:
+                    raise MatFormatError(f"'{name}' appears twice")
+                out[name] = _array(matrix, bo, max_elements)
+        except (_Corrupt, struct.error, zlib.error, ValueError):
+            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} is corrupt)") from None
+        pos = end
+    return out, names
