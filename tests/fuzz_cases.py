@@ -313,7 +313,9 @@ def mutate_csv(rng: random.Random, data: bytes) -> tuple[bytes, Mutation]:
             del rows[i]
             return join(rows), Mutation(f"delete row {i}", damaging=False)  # a gap: still valid
         rows.insert(i, list(rows[i]))
-        return join(rows), Mutation(f"duplicate row {i}")
+        # a repeated frame or sample is damage; a repeated row of pixel pairs is one more point
+        pixels = rows[0][:4] == ["left_u", "left_v", "right_u", "right_v"]
+        return join(rows), Mutation(f"duplicate row {i}", damaging=not pixels)
     if r < 0.65:
         j = rng.randrange(len(rows[0]))
         how = rng.choice(["rename", "delete", "duplicate", "upper", "space", "drop column"])
@@ -564,7 +566,9 @@ def _option_case(rng: random.Random, seed: int, index: int, command: str) -> Cas
     opt_cmd = {"predict_txyz": "predict", "triangulate_mat": "triangulate"}.get(command, command)
     if rng.random() < 0.12 and opt_cmd in ("detect", "predict", "triangulate", "evaluate"):
         how = rng.choice(["file", "under_file", "readonly"])
-        return Case(seed, index, "options", command, "", Mutation(f"--out {how}"), out_setup=how)
+        # as root a read-only folder is still writable: the run rightly succeeds there
+        return Case(seed, index, "options", command, "", Mutation(f"--out {how}", damaging=not (how == "readonly" and os.geteuid() == 0)),
+                    out_setup=how)
     opt = rng.choice(OPTIONS[opt_cmd])
     v = rng.choice(OPTION_BAD)
     return Case(seed, index, "options", command, "", Mutation(f"{opt} {v!r}", damaging=v in OPTION_DAMAGING),

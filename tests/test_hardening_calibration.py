@@ -583,3 +583,29 @@ def test_absurd_translations(tmp_path, rig):
             "1,0,0,1e300,0,1,0,0,0,0,1,0,0,0,0,1")
     assert_one_line(r, 2, "--world-from-left", "translation 1e+300 is absurd")
 
+
+
+@pytest.mark.parametrize("old, new, fragment", [
+    ("fx", 1e15, "not between 0 and 100 image widths"),
+    ("fx", 1450.0 * 3, "pixels that far from square"),
+])
+def test_implausible_focal_lengths(tmp_path, rig, old, new, fragment):
+    """A garbled focal length (fx = 1e15, or fx three times fy) is an error naming the key."""
+    K = rig.left.K.copy()
+    K[0, 0] = new
+    bad = StereoCalibration(rig.image_size, Camera(K, rig.left.D), rig.right, rig.R, rig.T, rig.T_world_left)
+    p = tmp_path / "calibration.yaml"
+    save_calibration(p, bad)
+    msg = load_error(p)
+    assert fragment in msg and "K1" in msg, msg
+
+
+def test_triangulate_warns_without_a_world_transform(tmp_path, rig):
+    """No world transform: only left-camera coordinates, said on stderr (not only in the summary)."""
+    bare = StereoCalibration(rig.image_size, rig.left, rig.right, rig.R, rig.T, None)
+    p = tmp_path / "calibration.yaml"
+    save_calibration(p, bare)
+    r = run("triangulate", str(p), str(_pixels(tmp_path, rig)), "--out", str(tmp_path / "pts.csv"))
+    assert r.exit_code == 0, r.output
+    assert "warning:" in r.stderr and "no world transform" in r.stderr
+    assert "xw" not in (tmp_path / "pts.csv").read_text().splitlines()[0]

@@ -158,7 +158,9 @@ def _toml(d, key: str, value: str) -> None:
     ("frames", "1000000", "'frames' = 1000000 names 999996 frames that have no image and no offsets row"),
     ("frames", "true", "'frames' must be a number, got True"),
     ("frames", "3.5", "'frames' must be an integer"),
-    ("ball_radius_m", "1e300", "'ball_radius_m' must be above 0 and at most 1000"),
+    ("ball_radius_m", "1e300", "'ball_radius_m' must be at least 0.001 and at most 1000"),
+    ("ball_radius_m", "1e-300", "'ball_radius_m' must be at least 0.001 and at most 1000"),
+    ("ball_radius_m", "0", "'ball_radius_m' must be at least 0.001 and at most 1000"),
     ("ball_radius_m", "false", "'ball_radius_m' must be a number"),
     ("world_from_left", "[[true,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]", "'world_from_left' must be a number, got True"),
     ("world_from_left", "[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]", "'world_from_left' rotation part is not a rotation"),
@@ -447,3 +449,38 @@ def test_offsets_frame_that_is_no_frame_number(tiny_flight, tmp_path, raw):
     r, _ = detect(tiny_flight, tmp_path)
     assert r.exit_code == 3, r.output
     assert f"offsets.csv: line 10: frame '{raw}' is not a frame number" in errors(r)[0]
+
+
+def _patched_bmp(tmp_path, edit):
+    """An 8-bit 40x30 grey BMP written by throwcli, then edited by ``edit(bytearray)``."""
+    img = (np.arange(40 * 30) % 200).astype(np.uint8).reshape(30, 40)
+    p = tmp_path / "img.bmp"
+    save_grey_bmp(p, img)
+    data = bytearray(p.read_bytes())
+    data = edit(data) or data
+    p.write_bytes(bytes(data))
+    return p
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda d: struct.pack_into("<I", d, 10, 54), "pixel data offset 54 is not between the end of its headers and palette"),
+    (lambda d: struct.pack_into("<I", d, 10, 0), "pixel data offset 0"),
+    (lambda d: struct.pack_into("<I", d, 14, 54), "invalid BMP header size 54"),
+    (lambda d: struct.pack_into("<I", d, 46, 300), "declares 300 palette colours, more than 256"),
+    (lambda d: struct.pack_into("<I", d, 46, 13), "indexes past its 13-colour palette"),
+    (lambda d: struct.pack_into("<H", d, 28, 4), "the header does not match the file"),
+    (lambda d: d[:600] + bytes(200) + d[600:], "but its header says"),
+])
+def test_bmp_header_that_contradicts_its_file_is_refused(tmp_path, edit, fragment):
+    """Headers a decoder would silently misread (found by the fuzz suite): the pixel offset inside
+    the headers or palette, an unknown header size, a palette too small for the pixels, a bit
+    depth that does not fit the file, bytes inserted into the pixels."""
+    p = _patched_bmp(tmp_path, edit)
+    with pytest.raises(InputError) as ei:
+        load_grey_bmp(p)
+    assert fragment in str(ei.value), str(ei.value)
+
+
+def test_consistent_bmp_still_loads(tmp_path):
+    p = _patched_bmp(tmp_path, lambda d: None)
+    assert load_grey_bmp(p).shape == (30, 40)

@@ -138,6 +138,8 @@ def triangulate_cmd(
         lines = df.attrs.get("lines") or tuple(range(2, len(df) + 2))
         note(f"warning: {pixels}: {int(lost.sum())} row(s) could not be triangulated (first on line "
              f"{lines[int(np.flatnonzero(lost)[0])]}): their x,y,z are empty")
+    if tri.X_world is None:
+        note(f"warning: {calibration}: no world transform (T_world_left, or --world-from-left): only left-camera x,y,z are written")
     out_path = claim_output(out if out is not None else pixels.with_name(pixels.stem + "_points.csv"), is_file=True)
     write_csv(res, out_path)
     console.print(

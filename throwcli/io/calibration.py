@@ -38,6 +38,19 @@ ROTATION_TOL = 1e-6
 PRINCIPAL_POINT_MARGIN = 0.25
 #: no translation (T, a world transform's) is longer, in any unit: 1e9 mm is 1000 km
 MAX_TRANSLATION = 1e9
+#: focal lengths (px) at most this many image widths (a 100-widths lens sees 0.6 degrees), and
+#: fx / fy within this factor of 1 (pixels are square or nearly so)
+MAX_FOCAL_WIDTHS = 100.0
+MAX_PIXEL_ASPECT = 2.0
+
+
+def focal_problem(fx: float, fy: float, width: int) -> str | None:
+    """Why focal lengths (px) are implausible for an image ``width`` px wide, or None."""
+    if not (0 < fx <= MAX_FOCAL_WIDTHS * width and 0 < fy <= MAX_FOCAL_WIDTHS * width):
+        return f"focal lengths fx={fx:g}, fy={fy:g} px are not between 0 and {MAX_FOCAL_WIDTHS:g} image widths ({MAX_FOCAL_WIDTHS * width:g} px)"
+    if not 1.0 / MAX_PIXEL_ASPECT <= fx / fy <= MAX_PIXEL_ASPECT:
+        return f"fx / fy = {fx / fy:.3g} (fx={fx:g}, fy={fy:g}): pixels that far from square mean a garbled camera matrix"
+    return None
 #: the lens model must invert to within this (px) ...
 LENS_CHECK_TOL_PX = 0.5
 #: ... at points this fraction of the way from the image centre to its corners and edges
@@ -185,6 +198,9 @@ def _check_K(path: Path, key: str, K: np.ndarray, size: tuple[int, int], locate:
     if not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0 or abs(np.linalg.det(K)) < 1e-12:
         raise InputError(path, f"'{key}' is singular or not an upper-triangular camera matrix", where)
     w, h = size
+    problem = focal_problem(float(K[0, 0]), float(K[1, 1]), w)
+    if problem is not None:
+        raise InputError(path, f"'{key}': {problem}", where)
     cx, cy = K[0, 2], K[1, 2]
     mx, my = PRINCIPAL_POINT_MARGIN * w, PRINCIPAL_POINT_MARGIN * h
     if not (-mx <= cx <= w + mx and -my <= cy <= h + my):
@@ -439,6 +455,9 @@ def _load_bouguet(path: Path) -> StereoCalibration:
         # the camera-matrix checks in Bouguet's terms, so messages name his fields
         if fc[0] <= 0 or fc[1] <= 0:
             raise InputError(path, f"'fc_{side}' has a non-positive focal length (fx={fc[0]:g}, fy={fc[1]:g})")
+        problem = focal_problem(float(fc[0]), float(fc[1]), size[0])
+        if problem is not None:
+            raise InputError(path, f"'fc_{side}': {problem}")
         with np.errstate(over="ignore"):
             K = np.array([[fc[0], fc[0] * alpha[0], cc[0]], [0.0, fc[1], cc[1]], [0.0, 0.0, 1.0]])
         if not np.all(np.isfinite(K)):

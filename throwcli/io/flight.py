@@ -374,8 +374,9 @@ def load_settings(path: Path) -> FlightSettings:
     lo_fps, hi_fps = config.FPS_RANGE
     s = FlightSettings(fps=_num(path, "fps", data["fps"], lo_fps, hi_fps, positive=True), warnings=warnings)
     if "ball_radius_m" in data:
-        # at most 1000: a calibration in millimetres takes the radius in millimetres
-        s.ball_radius_m = _num(path, "ball_radius_m", data["ball_radius_m"], hi=1e3, positive=True)
+        # 1e-3 to 1000: a ball of a millimetre or more in metres, or up to a metre in
+        # millimetres (a calibration in millimetres takes the radius in millimetres)
+        s.ball_radius_m = _num(path, "ball_radius_m", data["ball_radius_m"], lo=1e-3, hi=1e3)
     if "calibration" in data:
         if not isinstance(data["calibration"], str) or not data["calibration"].strip():
             raise InputError(path, f"'calibration' must be a file name, got {data['calibration']!r}", "calibration")

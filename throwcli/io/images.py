@@ -31,9 +31,10 @@ _COMPRESSIONS = {_BI_RGB, _BI_RLE8, _BI_RLE4, _BI_BITFIELDS, _BI_ALPHABITFIELDS}
 _HEADER_SLACK_BYTES = 1 << 16
 #: the DIB header sizes that exist (core, info, v2, v3, OS/2 v2, v4, v5)
 _DIB_SIZES = {12, 40, 52, 56, 64, 108, 124}
-#: bytes an uncompressed file may carry past its pixel array (writers pad; a v5 header may
-#: put its colour profile there, which is allowed for on top)
-_TRAILING_SLACK_BYTES = 4096
+#: bytes an uncompressed file may carry past its pixel array (some writers pad the file to
+#: an even or aligned length; a v5 header's colour profile there is allowed for on top): more
+#: means the header's size or bit depth does not describe the file
+_TRAILING_SLACK_BYTES = 64
 
 
 class ImageSizeError(InputError):
@@ -131,6 +132,11 @@ def check_bmp_header(
         if dib_size == 124:  # a v5 header's colour profile may follow the pixels
             prof_off, prof_size = struct.unpack_from("<II", data, 14 + 112)
             end = max(end, min(len(data), 14 + prof_off + prof_size))
+        # bytes inserted into or cut from the pixels shift every row after them: a file whose
+        # length contradicts its own plausible size field is refused (writers that leave the
+        # field 0 or set it below the pixel array are not judged by it)
+        if declared_size >= needed and len(data) != declared_size:
+            raise InputError(path, f"BMP is {len(data)} bytes but its header says {declared_size}: the file was altered or cut")
         if len(data) > end + _TRAILING_SLACK_BYTES:
             raise InputError(path, f"BMP has {len(data) - needed} bytes beyond the pixel array its header declares "
                                    f"({width}x{height_abs} px at {bpp} bits per pixel): the header does not match the file")
