@@ -34,6 +34,9 @@ class CudaImpl(FrameImpl):
         self.ws.set_backgrounds(setup.backgrounds)
         self.stack = np.zeros((2, h, w), dtype=np.uint8)
         self.masks = np.zeros((2, h, w), dtype=np.uint8)
+        # gate mode: the CPU's lower automatic thresholds (clutter is gated away afterwards),
+        # built once per flight, not per frame
+        self.gate_auto = config.gate_auto_params()
         self._host_edges = None
         self._last_n = None
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
@@ -57,10 +60,8 @@ class CudaImpl(FrameImpl):
         t1 = time.perf_counter_ns()
         bgs = self.setup.backgrounds
         mode = self.params.background_mode
-        # gate mode: the CPU's lower automatic thresholds (clutter is gated away afterwards)
-        gate_auto = config.gate_auto_params()
         run_pair_device(self.stack, "resident", self.offsets, self.lows, self.highs, auto, self.ws,
-                        auto_params=gate_auto if mode == "gate" and bgs is not None else None,
+                        auto_params=self.gate_auto if mode == "gate" and bgs is not None else None,
                         subtract=mode != "gate")
         npts, used = self.ws.fetch_counts()
         self._host_edges = None
