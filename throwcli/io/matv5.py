@@ -46,6 +46,54 @@ class _Corrupt(Exception):
     pass
 
 
+def _variables(raw: bytes, max_bytes: int, wanted: Collection[str] | None):
+    """Walk a MAT v5 file's top-level elements: yield ``(pos, name, matrix)`` for each.
+
+    ``matrix`` is the miMATRIX element (tag included, compressed ones inflated) for a wanted
+    name (``wanted=None``: every name), ``None`` otherwise; an unwanted compressed variable is
+    inflated only far enough to learn its name. Elements that are no matrix yield name ``""``.
+    The one header check and element walk behind both readers.
+    """
+    bo = _byte_order(raw)
+    (version,) = struct.unpack_from(bo + "H", raw, 124)
+    if version == 0x0200:
+        raise MatFormatError("MATLAB v7.3 (HDF5) .mat files are not supported; save with -v7")
+    pos = 128
+    while pos + 8 <= len(raw):
+        mdtype, nbytes = struct.unpack_from(bo + "II", raw, pos)
+        end = pos + 8 + nbytes
+        if end > len(raw):
+            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} runs past the end: truncated?)")
+        matrix: bytes | None = None
+        try:
+            if mdtype == _MI_COMPRESSED:
+                z = zlib.decompressobj()
+                head = z.decompress(raw[pos + 8 : end], 512)
+                name = _name(head, bo)
+                if wanted is None or name in wanted:
+                    matrix = head + z.decompress(z.unconsumed_tail, max_bytes)
+                    if z.unconsumed_tail or len(matrix) > max_bytes:
+                        raise MatFormatError(f"'{name}' holds more than {max_bytes} bytes")
+            elif mdtype == _MI_MATRIX:
+                name = _name(raw[pos:end], bo)
+                if wanted is None or name in wanted:
+                    matrix = raw[pos:end]
+            else:
+                name = ""
+        except (_Corrupt, struct.error, zlib.error, ValueError):
+            raise _corrupt(pos) from None
+        yield pos, name, matrix
+        pos = end
+
+
+def _byte_order(raw: bytes) -> str:
+    return "<" if raw[126:128] == b"IM" else ">"
+
+
+def _corrupt(pos: int) -> MatFormatError:
+    return MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} is corrupt)")
+
+
 def is_mat_v5(raw: bytes) -> bool:
     """Whether ``raw`` starts with a MAT v5 (or v7.3) header (its endian indicator)."""
     return len(raw) >= 128 and raw[126:128] in (b"IM", b"MI")
@@ -136,40 +184,19 @@ def read_mat_v5(
     MatFormatError
         v7.3 (HDF5) files, truncated or corrupt elements, repeated or oversized wanted ones.
     """
-    bo = "<" if raw[126:128] == b"IM" else ">"
-    (version,) = struct.unpack_from(bo + "H", raw, 124)
-    if version == 0x0200:
-        raise MatFormatError("MATLAB v7.3 (HDF5) .mat files are not supported; save with -v7")
+    bo = _byte_order(raw)
     out: dict[str, np.ndarray | str] = {}
     names: list[str] = []
-    pos = 128
-    while pos + 8 <= len(raw):
-        mdtype, nbytes = struct.unpack_from(bo + "II", raw, pos)
-        end = pos + 8 + nbytes
-        if end > len(raw):
-            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} runs past the end: truncated?)")
+    for pos, name, matrix in _variables(raw, max_bytes, wanted):
+        names.append(name)
+        if matrix is None:
+            continue
+        if name in out:
+            raise MatFormatError(f"'{name}' appears twice")
         try:
-            if mdtype == _MI_COMPRESSED:
-                z = zlib.decompressobj()
-                matrix = z.decompress(raw[pos + 8 : end], 512)
-                name = _name(matrix, bo)
-                if name in wanted:
-                    matrix += z.decompress(z.unconsumed_tail, max_bytes)
-                    if z.unconsumed_tail or len(matrix) > max_bytes:
-                        raise MatFormatError(f"'{name}' holds more than {max_bytes} bytes; at most {max_elements} numbers are expected")
-            elif mdtype == _MI_MATRIX:
-                matrix = raw[pos:end]
-                name = _name(matrix, bo)
-            else:
-                name = ""
-            names.append(name)
-            if name in wanted:
-                if name in out:
-                    raise MatFormatError(f"'{name}' appears twice")
-                out[name] = _array(matrix, bo, max_elements)
-        except (_Corrupt, struct.error, zlib.error, ValueError):
-            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} is corrupt)") from None
-        pos = end
+            out[name] = _array(matrix, bo, max_elements)
+        except (_Corrupt, struct.error, ValueError):
+            raise _corrupt(pos) from None
     return out, names
 
 
@@ -275,33 +302,15 @@ def read_mat_v5_tree(raw: bytes, max_elements: int, max_bytes: int) -> dict[str,
     MatFormatError
         v7.3 (HDF5) files, truncated, corrupt or oversized elements, repeated names.
     """
-    bo = "<" if raw[126:128] == b"IM" else ">"
-    (version,) = struct.unpack_from(bo + "H", raw, 124)
-    if version == 0x0200:
-        raise MatFormatError("MATLAB v7.3 (HDF5) .mat files are not supported; save with -v7")
+    bo = _byte_order(raw)
     out: dict[str, object] = {}
-    pos = 128
-    while pos + 8 <= len(raw):
-        mdtype, nbytes = struct.unpack_from(bo + "II", raw, pos)
-        end = pos + 8 + nbytes
-        if end > len(raw):
-            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} runs past the end: truncated?)")
+    for pos, name, matrix in _variables(raw, max_bytes, None):
+        if matrix is None:  # not a matrix element
+            continue
+        if name in out:
+            raise MatFormatError(f"'{name}' appears twice")
         try:
-            if mdtype == _MI_COMPRESSED:
-                z = zlib.decompressobj()
-                matrix = z.decompress(raw[pos + 8 : end], max_bytes)
-                if z.unconsumed_tail:
-                    raise MatFormatError(f"the variable at byte {pos} inflates to more than {max_bytes} bytes")
-            elif mdtype == _MI_MATRIX:
-                matrix = raw[pos:end]
-            else:
-                pos = end
-                continue
-            name = _name(matrix, bo)
-            if name in out:
-                raise MatFormatError(f"'{name}' appears twice")
             out[name] = _tree_value(matrix, bo, max_elements, 0)
-        except (_Corrupt, struct.error, zlib.error, ValueError):
-            raise MatFormatError(f"not a readable MATLAB .mat file (variable at byte {pos} is corrupt)") from None
-        pos = end
+        except (_Corrupt, struct.error, ValueError):
+            raise _corrupt(pos) from None
     return out
