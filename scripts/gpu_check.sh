@@ -4,7 +4,8 @@
 #   bash scripts/gpu_check.sh [OUT_DIR] [FLIGHT]
 #
 # OUT_DIR defaults to $OUT (a lent machine's result folder), else results/gpu_check.
-# Steps, each with its own timeout (about 7 minutes in all, at most 8):
+# Steps, each with its own timeout, all within a budget of GPU_CHECK_BUDGET_S=450 s (so at
+# most 8 minutes, whatever hangs; a step with no time left is skipped and the check fails):
 #   1. the GPU (nvidia-smi), numba-cuda's versions and library paths (NVVM, NVRTC,
 #      libdevice), and throwcli's own probe; stops at once, exit 1, when no GPU is usable;
 #   2. the CUDA tests on the GPU (THROWCLI_CUDA_TEST_MODE=gpu: CUDA = CPU without the
@@ -40,9 +41,21 @@ SUMMARY="$OUTDIR/summary.txt"
 status=0
 START=$(date +%s)
 note() { echo "$*" | tee -a "$SUMMARY"; }
+# the whole check stays under 8 minutes whatever hangs: each step's timeout is cut to what is
+# left of BUDGET (seconds from the start, kill grace included), and a step with under 15 s
+# left is skipped
+BUDGET=${GPU_CHECK_BUDGET_S:-450}
 step() {  # step NAME SECONDS LOGFILE CMD...: run with a timeout, log, record the outcome
     local name=$1 secs=$2 log=$3; shift 3
     local t0=$(date +%s)
+    local left=$(( BUDGET - (t0 - START) - 10 ))
+    if [ "$left" -lt 15 ]; then
+        note "$name: SKIPPED (the ${BUDGET} s budget is spent)"
+        status=1
+        : > "$log"
+        return 1
+    fi
+    [ "$secs" -le "$left" ] || secs=$left
     echo "== $name (timeout ${secs}s)"
     timeout --kill-after=10 "$secs" "$@" 2>&1 | tee "$log"
     local rc=${PIPESTATUS[0]}

@@ -43,11 +43,16 @@ HERE = Path(__file__).resolve()
 REPO = HERE.parents[1]
 CHECKS = ("rng_and_geometry", "background", "canny", "canny_batch", "hough", "ransac", "ransac_statuses",
           "knn", "detector", "warm_up", "frame_counts", "ransac_1024_trials", "knn_shared_boundary",
-          "hysteresis_chains", "launch_signatures")
-#: Per stereo frame in each mode (RANSAC, the default detector): most synchronisations and
-#: host<->device copies (issue 16's targets: <= 3 and <= 4 in the default gate mode; the
-#: edge gates run on the device, so every mode needs one copy each way and one sync).
-FRAME_LIMITS = {"gate": (1, 2), "subtract": (1, 2), "subtract-gate": (1, 2)}
+          "hysteresis_chains", "canny_borders", "device_triangulation", "standalone_buffers", "launch_signatures")
+#: Per stereo frame in each mode (RANSAC, the default detector): most synchronisations,
+#: host<->device copies and kernel launches (issue 16's targets: <= 3 and <= 4 in the
+#: default gate mode; the edge gates run on the device, so every mode needs one copy each
+#: way and one sync; blur, Sobel and NMS are one fused launch; automatic thresholds add
+#: k_auto and k_classify; the circles and the 3D point are finished on the device by
+#: k_finish_pair). docs/cuda.md's per-stage table lists them.
+FRAME_LIMITS = {"gate": (1, 2, 7), "subtract": (1, 2, 9), "subtract-gate": (1, 2, 9)}
+#: The kernels the fused tile replaced: no frame may launch them.
+_UNFUSED = ("k_blur", "k_sobel", "k_nms")
 _MARK = "CUDA-CHECK-RESULTS "
 
 
@@ -665,8 +670,11 @@ def _run_checks(only=None) -> dict:  # noqa: C901 - one place for all comparison
             return
         assert set(counts_out) == set(FRAME_LIMITS), f"modes counted: {sorted(counts_out)}"
         for mode, snap in counts_out.items():
-            syncs, copies = FRAME_LIMITS[mode]
+            syncs, copies, launches = FRAME_LIMITS[mode]
             assert snap["syncs"] <= syncs and snap["copies"] <= copies, f"{mode}: {snap}"
+            assert snap["launches"] <= launches, f"{mode}: {snap['launches']} launches > {launches}: {snap}"
+            assert sum(k.endswith(".k_canny_tile") for k in snap["kernels"]) == 1, f"{mode}: {snap['kernels']}"
+            assert not [k for k in snap["kernels"] if k.endswith(_UNFUSED)], f"{mode}: {snap['kernels']}"
 
     def ransac_1024_trials():
         """The default trial count: one block of 1,024 threads per image, as on hardware."""
@@ -751,6 +759,159 @@ def _run_checks(only=None) -> dict:  # noqa: C901 - one place for all comparison
                 eq(ref.points, got.points, f"hysteresis stack {depth}: points")
         finally:
             G._HYST_STACK = saved
+
+    def canny_borders():
+        """The fused blur + Sobel + NMS tile at the image and tile borders: noise has edges
+        everywhere, so each halo's border rule (reflect-101 source, replicated blur, zero
+        |G|^2 outside) and every partial tile shows in the edge map; 2 x 2 tiles and two
+        compaction blocks per image."""
+        from throwcli.stages import canny as C
+        from throwcli.stages import canny_cuda as G
+
+        h, w = 17, 18
+        bgl = rng.integers(0, 60, (h + 4, w + 6)).astype(np.uint8)
+        bgr = rng.integers(0, 60, (h + 4, w + 6)).astype(np.uint8)
+        offs = np.array([[3, 1], [0, 4]])
+        subs = rng.integers(0, 256, (2, h, w)).astype(np.uint8)
+        wc = C.CannyWorkspace(h, w, 2)
+        wg = G.CudaCannyWorkspace(h, w, 2)
+        assert wg.emit_blocks >= 2
+        for auto, bgs in ((False, None), (True, (bgl, bgr))):
+            a = C.edges_pair(subs, bgs, offs, [60.0, 90.0], [160.0, 240.0], auto, wc)
+            b = G.edges_pair(subs, bgs, offs, [60.0, 90.0], [160.0, 240.0], auto, wg)
+            tag = f"noise auto={auto} bg={bgs is not None}"
+            eq(a[0], b[0], tag + " edges")
+            eq(a[2], b[2], tag + " n_points")
+            for k in range(2):
+                eq(a[1][k, : a[2][k]], b[1][k, : b[2][k]], tag + f" points[{k}]")
+            eq(wc.used[:2], wg.h_used[:2], tag + " thresholds")
+            if not auto:
+                border = np.concatenate([a[0][:, :2].ravel(), a[0][:, -2:].ravel(), a[0][:, :, :2].ravel()])
+                assert border.any(), tag + ": no edges at the borders"
+
+    def device_triangulation():
+        """The frame's final pair triangulated on the device (``stereo_cuda``) against the
+        CPU's ``StereoRig.triangulate_one``: the bundled flights' true centre pairs (with a
+        disparity error, so the residual is not 0) through their calibrations, and lenses
+        the flights do not have (rational with tilt, fisheye), both methods, with and without
+        the sphere bias, positions within 1e-9 m and residuals within 1e-8 px; then the detector's own frame: the
+        point that came back with the frame's copy is the CPU's."""
+        import csv
+
+        from throwcli.camera import Camera, StereoCalibration
+        from throwcli.io.flight import load_flight
+        from throwcli.stages import stereo_cuda as S
+        from throwcli.stages.stereo import StereoRig
+
+        @cuda.jit
+        def k_tri(uv, mats, dists, method, radius, out):
+            i = cuda.grid(1)
+            if i < uv.shape[0]:
+                S.triangulate_one_d(uv[i, 0], uv[i, 1], uv[i, 2], uv[i, 3], mats[0], dists[0], mats[1], mats[2],
+                                    mats[3], dists[1], mats[4], mats[5], mats[6], mats[8, 0], mats[7], method, radius,
+                                    out[i])
+
+        cases = []
+        for name in ("sample_plain", "sample_clutter"):
+            fl = load_flight(REPO / "flights" / name)
+            with open(REPO / "flights" / name / "truth.csv") as fh:
+                rows = list(csv.DictReader(fh))[::8]
+            uv = np.array([[float(r[k]) for k in ("left_u", "left_v", "right_u", "right_v")] for r in rows])
+            uv[:, 2] += 0.37
+            cases.append((name, fl.calibration, uv, fl.settings.ball_radius_m))
+        base = cases[0][1]
+        K1, K2 = base.left.K, base.right.K
+        rat = np.array([-0.2, 0.05, 0.001, -0.0005, 0.01, 0.02, -0.01, 0.003, 0.0, 0.0, 0.0, 0.0, 0.002, -0.001])
+        fish = np.array([0.05, -0.01, 0.002, -0.0004])
+        for tag, cl, cr in (("rational+tilt", Camera(K1, rat), Camera(K2, rat[:8])),
+                            ("fisheye", Camera(K1, fish, "fisheye"), Camera(K2, fish * 0.8, "fisheye"))):
+            calib = StereoCalibration(base.image_size, cl, cr, base.R, base.T, T_world_left=base.T_world_left)
+            cases.append((tag, calib, cases[0][2], cases[0][3]))
+        for tag, calib, uv, radius in cases:
+            rig = StereoRig(calib)
+            mats, dists = S.rig_arrays(rig)
+            for method, mname in ((0, "dlt"), (1, "midpoint")):
+                for rad in (0.0, radius):
+                    out = np.zeros((uv.shape[0], 7))
+                    k_tri[1, 32](uv, mats, dists, method, rad, out)
+                    for i in range(uv.shape[0]):
+                        p = rig.triangulate_one(*uv[i], mname, rad)
+                        ref = np.r_[p.X_left, p.X_world, p.residual]
+                        assert np.all(np.isfinite(ref)), f"{tag}: reference not finite"
+                        err = np.abs(out[i, :6] - ref[:6]).max()
+                        assert err <= 1e-9, f"{tag} {mname} r={rad} pair {i}: CUDA {out[i]} vs CPU {ref} ({err:.3g} m)"
+                        # the residual (px) carries the sphere-bias fit's rounding (its normal
+                        # equations in pixel units are ill-conditioned on the CPU too)
+                        assert abs(out[i, 6] - ref[6]) <= 1e-8, f"{tag} {mname} r={rad} pair {i}: residual"
+        # the detector: the device point of the frame's own pair is what triangulate returns
+        from throwcli.detect.cpu import CpuImpl
+        from throwcli.detect.cuda import CudaImpl
+
+        from dataclasses import replace
+
+        setup, bgl, bgr = stereo_setup(16, 18, "subtract")
+        # the right camera 0.1 m to the right (the test discs' disparity puts the ball in
+        # front of both cameras), and a world transform
+        c0 = setup.calibration
+        world = np.eye(4)
+        world[:3, 3] = (0.5, -0.2, 1.0)
+        calib = StereoCalibration(c0.image_size, c0.left, c0.right, c0.R, np.array([0.1, 0.0, 0.0]), T_world_left=world)
+        setup = replace(setup, rig=StereoRig(calib), calibration=calib)
+        L, R, win = frame_images(16, 18, bgl, bgr, 1)
+        cpu, gpu = CpuImpl(setup), CudaImpl(setup)
+        a = cpu.circles(2, L, R, (5, 7), (9, 3), None, win, None, None)
+        b = gpu.circles(2, L, R, (5, 7), (9, 3), None, win, None, None)
+        assert a == b and a[0][0].ok and a[0][1].ok, f"CPU {a} vs CUDA {b}"
+        (fl_, fr_), _ = b
+        uvs = (fl_.x + 5, fl_.y + 7, fr_.x + 9, fr_.y + 3)
+        assert gpu._dev_point is not None and gpu._dev_point[0] == uvs, "no device point for the frame's pair"
+        p, q = cpu.triangulate(*uvs), gpu.triangulate(*uvs)
+        assert np.abs(p.X_left - q.X_left).max() <= 1e-9 and abs(p.residual - q.residual) <= 1e-9, f"{p} vs {q}"
+        assert gpu.triangulate(uvs[0] + 1.0, *uvs[1:]) is not None and gpu._dev_point[0] == uvs
+        if hasattr(cpu, "check_pair"):  # the detector's stereo check on the device's point
+            from throwcli.stages.stereo import CHECK_OUT, check_limits
+
+            limits = check_limits(2.0, 0.35, 1.5, 0.5)
+            for pred in (np.array([np.nan] * 4 + [0.0]), np.r_[p.X_left + 0.01, 1.0, 1.0]):
+                oa, ob = np.full(CHECK_OUT, np.nan), np.full(CHECK_OUT, np.nan)
+                va = cpu.check_pair(uvs[0], uvs[1], fl_.r, uvs[2], uvs[3], fr_.r, limits, pred, oa)
+                vb = gpu.check_pair(uvs[0], uvs[1], fl_.r, uvs[2], uvs[3], fr_.r, limits, pred, ob)
+                assert va == vb and np.abs(oa[:6] - ob[:6]).max() <= 1e-9, f"check_pair: {va} {oa} vs {vb} {ob}"
+                assert va >= 0 and np.all(np.isfinite(ob[:7])), f"test pair not judged: {va} {ob}"
+                assert abs(oa[6] - ob[6]) <= 1e-8, f"check_pair residual: {oa[6]} vs {ob[6]}"
+            # and it is the device's point that the check judges (marked here)
+            key, pt = gpu._dev_point
+            gpu._dev_point = (key, pt._replace(X_left=pt.X_left + 1.0))
+            gpu.check_pair(uvs[0], uvs[1], fl_.r, uvs[2], uvs[3], fr_.r, limits, pred, ob)
+            assert abs(ob[0] - oa[0] - 1.0) < 1e-9, "check_pair did not use the device's point"
+
+    def standalone_buffers():
+        """The standalone calls without a workspace (``canny``, ``hough_circle``,
+        ``ransac_circle``) pin and upload nothing after their first call of a size: the
+        second call is one copy up (its inputs) into the cached workspace."""
+        if not _cc.SIM:
+            return
+        from throwcli.stages import canny as C
+        from throwcli.stages import canny_cuda as G
+        from throwcli.stages import hough_cuda as HG
+        from throwcli.stages import ransac_cuda as RG
+
+        img = disc_image(12, 14, 6.2, 5.9, 3.6, noise=8)
+        ref = C.canny(img, 20, 50)
+        calls = (("canny", lambda: G.canny(img, 20, 50)), ("hough_circle", lambda: HG.hough_circle(ref.edges, 3, 4)),
+                 ("ransac_circle", lambda: RG.ransac_circle(ref.points, ref.edges, 3, 4, trials=32)))
+        for name, call in calls:
+            first = call()
+            pinned = len(RECORDER._pinned)
+            RECORDER.reset()
+            again = call()
+            up = [c for c in RECORDER.copies if c[0] == "h2d"]
+            assert len(RECORDER._pinned) == pinned, f"{name}: pinned new buffers on the second call"
+            assert len(up) == 1, f"{name}: second call copies up {up}"
+            if name == "canny":
+                eq(first.points, again.points, name)
+            else:
+                assert first == again and first.ok, f"{name}: {first} then {again}"
 
     def launch_signatures():
         """Every launch so far used a registered signature, within the registered threads

@@ -2,19 +2,24 @@
 
 Built by :func:`throwcli.detect.backend.build_frame_impl`, which imports this module only
 when the backend is cuda (so numba-cuda is never imported without a GPU). Same calls and
-results as :class:`throwcli.detect.cpu.CpuImpl`. ``triangulate`` is the shared host one of
-:class:`~throwcli.detect.base.FrameImpl` (one point per frame: thesis 3.8 places
-triangulation on the host). The full-frame backgrounds are uploaded once per flight.
+results as :class:`throwcli.detect.cpu.CpuImpl`. The full-frame backgrounds and the rig are
+uploaded once per flight.
 
 One stereo frame, RANSAC (the default detector), as ``tests/test_cuda_sim.py`` counts it
 (``frame_counts``), in every background mode: one copy to the device (both images,
 offsets, thresholds, radius windows, RANSAC stream keys, annulus gates: everything known
-before the frame), the Canny kernels, the CPU detector's edge gates as one device kernel
-(the foreground gate of ``gate``/``subtract-gate`` and the track's annulus), dilation and
-trials, one copy back (edge counts, thresholds, winners, edge maps), one synchronisation.
+before the frame), the Canny kernels (blur, Sobel and NMS fused in one), the CPU detector's
+edge gates as one device kernel (the foreground gate of ``gate``/``subtract-gate`` and the
+track's annulus) that also counts for the compaction, dilation and trials, then
+``stereo_cuda.k_finish_pair``: the winners' circles, their refinement and the pair's
+triangulation (thesis 3.8, moved from the host to the device); one copy back (edge counts,
+thresholds, winners, circles, the 3D point, edge maps), one synchronisation.
+:meth:`CudaImpl.triangulate` and :meth:`CudaImpl.check_pair` use that point for the frame's
+own pair and triangulate any other pair (an acquired candidate) on the host.
 
-The edge points the refinement needs are the edge map's pixels in raster order (Canny's
-point list), so they are taken from the host edge map instead of fetched.
+The edge points the host still needs (candidates, Hough) are the edge map's pixels in
+raster order (Canny's point list), so they are taken from the host edge map instead of
+fetched.
 """
 
 from __future__ import annotations
@@ -62,6 +67,8 @@ class CudaImpl(FrameImpl):
         self.gate_auto = config.gate_auto_params()
         self._host_edges = None
         self._last_n = None
+        self._dev_point = None  # ((ul, vl, ur, vr), StereoPoint) of the last frame's device triangulation
+        self.fin = None
         self.fit_out = np.zeros((2, 5), dtype=np.float64)
         self.points = [np.zeros((0, 2), np.int32), np.zeros((0, 2), np.int32)]
         p = self.params
@@ -70,6 +77,13 @@ class CudaImpl(FrameImpl):
             from throwcli.stages.ransac_cuda import CudaRansacWorkspace
 
             self.rws = CudaRansacWorkspace((h, w), p.trials, 2, stream=self.ws.stream, best=self._best)
+            from throwcli.stages.stereo import method_code
+            from throwcli.stages.stereo_cuda import DeviceFinish
+
+            # the circles' refinement and the pair's triangulation on the device (the
+            # counter-based generator: the xoroshiro circles are finished on the host)
+            self.fin = DeviceFinish(setup.rig, (h, w), method_code(setup.method),
+                                    setup.ball_radius if setup.sphere_bias else 0.0, p.refine, self.ws.stream)
         else:
             from throwcli.stages.hough_cuda import CudaHoughWorkspace
 
@@ -82,12 +96,18 @@ class CudaImpl(FrameImpl):
     def warm_up(self) -> None:
         """Compile (or load from numba-cuda's cache) the kernels of this detector and run
         one synthetic frame (a bright disc on the backgrounds), then forget it."""
-        from throwcli.stages import canny_cuda, cuda_common, hough_cuda, ransac_cuda
+        from throwcli.stages import (
+            canny_cuda,
+            cuda_common,
+            hough_cuda,
+            ransac_cuda,
+            stereo_cuda,
+        )
 
-        ks = [canny_cuda.k_blur, canny_cuda.k_sobel, canny_cuda.k_auto, canny_cuda.k_nms, canny_cuda.k_classify,
-              canny_cuda.k_hysteresis, canny_cuda.k_gate, canny_cuda.k_emit]
+        ks = [canny_cuda.k_canny_tile, canny_cuda.k_auto, canny_cuda.k_classify, canny_cuda.k_hysteresis,
+              canny_cuda.k_gate, canny_cuda.k_emit]
         if self.params.detector == "ransac":
-            ks += [ransac_cuda.k_dilate, ransac_cuda.k_ransac]
+            ks += [ransac_cuda.k_dilate, ransac_cuda.k_ransac, stereo_cuda.k_finish_pair]
         else:
             ks += [hough_cuda.k_vote_straightforward, hough_cuda.k_vote_queue, hough_cuda.k_vote_inverse,
                    hough_cuda.k_max_global, hough_cuda.k_max_shared, cuda_common.k_fill_i32, cuda_common.k_fill_i64]
@@ -104,6 +124,7 @@ class CudaImpl(FrameImpl):
         self.circles(0, img[0], img[1], (0, 0), (0, 0), None, win, None, None)
         self._host_edges = None
         self._last_n = None
+        self._dev_point = None
 
     def circles(self, frame: int, left, right, offl, offr, th, windows, gates, timings):
         """One circle per image of frame ``frame`` (see :class:`~throwcli.detect.base.FrameImpl`)."""
@@ -119,6 +140,8 @@ class CudaImpl(FrameImpl):
         seed = frame_seed(p.seed, frame)
         # known before the frame: they travel in the images' copy
         rc.fill_inputs(ws.h_rwin, ws.h_keys, self.rmins, self.rmaxs, seed, (0, 1))
+        ws.pin.h["frame_offs"][:2] = self.offsets
+        self._dev_point = None
         t1 = time.perf_counter_ns()
         bgs = self.setup.backgrounds
         mode = p.background_mode
@@ -138,6 +161,9 @@ class CudaImpl(FrameImpl):
             # trials queued behind Canny (and the gates) on the device's own counts
             rc.launch_device(self.rws, ws.d_edges, ws.d_points, ws.d_npts, ws.d_rwin, ws.d_keys, 2, p.trials, seed,
                              p.inlier_tol, p.circle_draw, config.CUDA_RANSAC_RNG)
+            if counter:
+                self.fin.launch(ws.d_points, ws.d_npts, ws.d_rwin, ws.d_keys, self.rws.d_best, ws.pin.d["frame_offs"],
+                                ws.pout.d["fits"], ws.pout.d["tri"])
         npts, used, edges = ws.fetch_frame(2)  # one copy back (with the winners), one synchronisation
         counts = np.array(npts[:2], dtype=np.int64)
         points = points_from_edges(edges, counts)
@@ -147,17 +173,23 @@ class CudaImpl(FrameImpl):
         self.points = [points[k, : n[k]] for k in range(2)]
         used_t = ((float(used[0, 0]), float(used[0, 1])), (float(used[1, 0]), float(used[1, 1])))
         t2 = time.perf_counter_ns()
-        if ransac:
+        if ransac and counter:
+            from throwcli.stages.ransac import fits_from_out
+
+            # circles and point finished on the device, fetched with the edge maps
+            self.fit_out[:] = ws.pout.h["fits"][:2]
+            fits = tuple(fits_from_out(self.fit_out))
+            if fits[0].ok and fits[1].ok:
+                self._dev_point = self._device_point(fits)
+        elif ransac:
+            from throwcli.stages.ransac import fits_from_out
+
             best = rc.decode_best(self.rws, 2)
-            circ = None
-            if not counter:
-                circ = self.rws.d_circ.copy_to_host(stream=ws.stream)
-                ws.stream.synchronize()
+            circ = self.rws.d_circ.copy_to_host(stream=ws.stream)
+            ws.stream.synchronize()
             st = rc.statuses(n, self.rmins, self.rmaxs, self.shape)
             rc.finish_all(self.points, n, st, best, np.array(ws.h_keys[:2]), p.refine, self.fit_out,
                           config.CUDA_RANSAC_RNG, circ)
-            from throwcli.stages.ransac import fits_from_out
-
             fits = tuple(fits_from_out(self.fit_out))
         else:
             fits = self._hough(n, windows)
@@ -167,6 +199,38 @@ class CudaImpl(FrameImpl):
             timings["edges"] = (t2 - t1) / 1e6
             timings["circles"] = (t3 - t2) / 1e6
         return fits, used_t
+
+    def _device_point(self, fits):
+        """The device's triangulation of this frame's pair, keyed by the full-frame centres it
+        used (the host's ``fit.x + offset``, the same double additions)."""
+        from throwcli.stages.stereo import StereoPoint
+
+        o = self.offsets
+        key = (fits[0].x + o[0, 0], fits[0].y + o[0, 1], fits[1].x + o[1, 0], fits[1].y + o[1, 1])
+        t = self.ws.pout.h["tri"]
+        world = np.array(t[3:6]) if self.setup.rig.has_world else None
+        return key, StereoPoint(X_left=np.array(t[0:3]), X_world=world, residual=float(t[6]))
+
+    def triangulate(self, ul: float, vl: float, ur: float, vr: float):
+        """The pair's point: the device's when these are the centres the frame's circles gave
+        (it came back in the frame's one copy), else the host's (e.g. an acquired
+        candidate pair)."""
+        dp = self._dev_point
+        if dp is not None and dp[0] == (ul, vl, ur, vr):
+            pt = dp[1]  # a caller keeps the arrays: each call gets its own
+            return pt._replace(X_left=pt.X_left.copy(), X_world=None if pt.X_world is None else pt.X_world.copy())
+        return super().triangulate(ul, vl, ur, vr)
+
+    def check_pair(self, ul, vl, rl, ur, vr, rr, limits, pred, out) -> int:
+        """As :meth:`~throwcli.detect.base.FrameImpl.check_pair`; for the frame's own pair on
+        the device's point (``base.check_pair_with``: that point, then the CPU's verdict
+        kernel), for any other pair the host's fused check."""
+        dp = self._dev_point
+        if dp is not None and dp[0] == (ul, vl, ur, vr):
+            from throwcli.detect.base import check_pair_with
+
+            return check_pair_with(self, ul, vl, rl, ur, vr, rr, limits, pred, out)
+        return super().check_pair(ul, vl, rl, ur, vr, rr, limits, pred, out)
 
     def _hough(self, n, windows):
         from throwcli.stages import hough as hc
@@ -221,7 +285,8 @@ class CudaImpl(FrameImpl):
         for i in range(2):
             pts[i, : n[i]] = self.points[i]
         return ransac_candidates(pts, np.array(n, np.int64), self.rmins, self.rmaxs, seed,
-                                 SimpleNamespace(scores=np.ascontiguousarray(scores[:2, : p.trials]).reshape(-1)),
+                                 SimpleNamespace(scores=np.ascontiguousarray(scores[:2, : p.trials]).reshape(-1),
+                                                 pruned=None),  # the device counts every trial
                                  p.trials, kmax)
 
     def edge_maps(self) -> tuple[np.ndarray, np.ndarray]:

@@ -3,21 +3,18 @@
 The same operations, borders and integer arithmetic as :mod:`throwcli.stages.canny`, so
 the edge map and the raster-ordered point list are bit-identical to the CPU's:
 
-``k_blur`` (3.5.1)
-    one thread per pixel in ``TILE x TILE`` blocks; the block stages its tile plus a
-    one-pixel halo in shared memory, subtracting the background on the way in, with the
-    CPU's reflect-101 border rule for the halo. ``(s + 8) >> 4`` rounding.
-``k_sobel`` (3.5.2)
-    the blurred tile plus halo in shared memory, replicated border (``cv2.Canny``'s);
-    ``Gx``, ``Gy`` and the exact integer ``|G|^2`` into a zero-bordered array. In
-    automatic-threshold mode it also builds the per-image ``|G|`` histogram with integer
-    atomics (counts are order-independent, so the histogram is deterministic).
+``k_canny_tile`` (3.4, 3.5.1-3.5.3, with the first hysteresis queue of footnote 4)
+    background subtraction, Gaussian, Sobel and non-maximum suppression fused: one thread
+    per pixel in ``TILE x TILE`` blocks, from one shared-memory tile of the source with a
+    three-pixel halo (one per stencil), each halo with its CPU stage's border rule
+    (reflect-101 for the blur, replicated for Sobel, zero outside for NMS); ``(s + 8) >> 4``
+    rounding, exact integer ``|G|^2``, OpenCV's four sectors in Q15 integers. Fixed
+    thresholds: strong pixels are appended to the image's queue through an atomic counter;
+    automatic: the local maxima's ``|G|^2`` are kept and the per-image ``|G|`` histogram is
+    built with integer atomics (counts are order-independent, so it is deterministic).
 ``k_auto`` (automatic thresholds)
     one thread per image evaluates the CPU's histogram rule on the device, so no host
-    round trip is needed between the passes.
-``k_nms`` (3.5.3, with the first hysteresis queue of footnote 4)
-    the ``|G|^2`` tile plus halo in shared memory, OpenCV's four sectors decided in Q15
-    integers; strong pixels are appended to the image's queue through an atomic counter.
+    round trip is needed between the passes; ``k_classify`` applies it.
 ``k_hysteresis`` (3.5.4)
     the thesis's iterative queue kernels, run as levels inside one block per image: each
     level's threads take the queued pixels, promote weak 8-neighbours with an atomic
@@ -25,9 +22,11 @@ the edge map and the raster-ordered point list are bit-identical to the CPU's:
     first on a private stack, appending only the overflow for the next level; a
     ``syncthreads`` separates levels instead of a kernel relaunch and a host read of the
     counter per level.
-``k_emit``
-    compaction in raster order: per-row counts, a block prefix sum, and each thread
-    writing its rows' points, so the list does not depend on the (racy) queue order.
+``k_gate``, ``k_emit``
+    compaction in raster order over many blocks per image: ``k_gate`` (the detector's
+    edge gates, when asked for) counts each block's edge pixels, ``k_emit`` starts each
+    block at the sum of the earlier blocks' counts and scans its flags in shared memory,
+    so the list does not depend on the (racy) queue order.
 
 Both images of a stereo pair (or ``2B`` images of a batch) run in each launch, on the
 grid's z axis (or one block each). The per-frame inputs go to the device in one copy and
@@ -76,9 +75,11 @@ from throwcli.stages.cuda_common import (
     grid2,
     kernel,
     mul_rn,
+    standalone_workspace,
 )
 
-_TP = TILE + 2
+#: Edges of the fused kernel's shared tiles: source (3-pixel halo), blur (2), |G|^2 (1).
+_H3, _H2, _H1 = TILE + 6, TILE + 4, TILE + 2
 _EMIT_TPB = 256
 _HYST_TPB = 256
 #: Pixels a hysteresis thread follows depth first before it hands them to the next level.
@@ -104,98 +105,6 @@ def _reflect101(r, n):
     if r > n - 1:
         r = n - 1
     return r
-
-
-@kernel(_T2, [(_U8_3, _U8_2, _U8_2, _I64_2, B1, _U8_3, _I32_2, _I32_2)])
-def k_blur(src, bgl, bgr, offs, use_bg, out, hist, counters):
-    """Thesis 3.4 + 3.5.1: tiled 3x3 Gaussian of the background-subtracted image ``z``.
-
-    Block (0, 0, z) also clears image z's histogram and queue counters for this frame
-    (kernels on one stream run in order, so the later kernels see the cleared values).
-    """
-    z = cuda.blockIdx.z
-    h = src.shape[1]
-    w = src.shape[2]
-    tx = cuda.threadIdx.x
-    ty = cuda.threadIdx.y
-    tid = ty * TILE + tx
-    tile = cuda.shared.array((_TP, _TP), dtype=np.int32)
-    x0 = cuda.blockIdx.x * TILE - 1
-    y0 = cuda.blockIdx.y * TILE - 1
-    if cuda.blockIdx.x == 0 and cuda.blockIdx.y == 0:
-        for i in range(tid, hist.shape[1], TILE * TILE):
-            hist[z, i] = 0
-        if tid < counters.shape[1]:
-            counters[z, tid] = 0
-    xo = offs[z, 0]
-    yo = offs[z, 1]
-    for idx in range(tid, _TP * _TP, TILE * TILE):
-        ly = idx // _TP
-        lx = idx - ly * _TP
-        r = _reflect101(y0 + ly, h)
-        c = _reflect101(x0 + lx, w)
-        if use_bg:
-            if z % 2 == 0:
-                v = sub_px(src, z, r, c, bgl, xo, yo)
-            else:
-                v = sub_px(src, z, r, c, bgr, xo, yo)
-        else:
-            v = np.int32(src[z, r, c])
-        tile[ly, lx] = v
-    cuda.syncthreads()
-    x = x0 + 1 + tx
-    y = y0 + 1 + ty
-    if x < w and y < h:
-        s = (
-            tile[ty, tx] + 2 * tile[ty, tx + 1] + tile[ty, tx + 2]
-            + 2 * (tile[ty + 1, tx] + 2 * tile[ty + 1, tx + 1] + tile[ty + 1, tx + 2])
-            + tile[ty + 2, tx] + 2 * tile[ty + 2, tx + 1] + tile[ty + 2, tx + 2]
-        )
-        out[z, y, x] = np.uint8((s + 8) >> 4)
-
-
-@kernel(_T2, [(_U8_3, _I32_3, _I32_3, _I32_3, B1, _I32_2)])
-def k_sobel(blur, gx, gy, magp, auto, hist):
-    """Thesis 3.5.2: tiled Sobel (replicated border), exact integer |G|^2 into ``magp``
-    (zero border of one pixel), and in auto mode the integer-|G| histogram."""
-    z = cuda.blockIdx.z
-    h = blur.shape[1]
-    w = blur.shape[2]
-    tx = cuda.threadIdx.x
-    ty = cuda.threadIdx.y
-    tid = ty * TILE + tx
-    tile = cuda.shared.array((_TP, _TP), dtype=np.int32)
-    x0 = cuda.blockIdx.x * TILE - 1
-    y0 = cuda.blockIdx.y * TILE - 1
-    for idx in range(tid, _TP * _TP, TILE * TILE):
-        ly = idx // _TP
-        lx = idx - ly * _TP
-        r = min(max(y0 + ly, 0), h - 1)
-        c = min(max(x0 + lx, 0), w - 1)
-        tile[ly, lx] = np.int32(blur[z, r, c])
-    cuda.syncthreads()
-    x = x0 + 1 + tx
-    y = y0 + 1 + ty
-    if x < w and y < h:
-        # halo columns/rows already hold the replicated neighbours
-        gxv = (
-            (tile[ty, tx + 2] - tile[ty, tx])
-            + 2 * (tile[ty + 1, tx + 2] - tile[ty + 1, tx])
-            + (tile[ty + 2, tx + 2] - tile[ty + 2, tx])
-        )
-        gyv = (
-            (tile[ty + 2, tx] + 2 * tile[ty + 2, tx + 1] + tile[ty + 2, tx + 2])
-            - (tile[ty, tx] + 2 * tile[ty, tx + 1] + tile[ty, tx + 2])
-        )
-        gx[z, y, x] = gxv
-        gy[z, y, x] = gyv
-        m = gxv * gxv + gyv * gyv
-        magp[z, y + 1, x + 1] = m
-        if auto:
-            b = 0
-            if m > 0:
-                b = np.int64(math.sqrt(np.float64(m)))
-            cuda.atomic.add(hist, (z, b), 1)
 
 
 @cuda.jit(device=True)
@@ -259,38 +168,109 @@ def _nms_keep_d(mp0, mp1, mp2, ma0, m, ma2, mn0, mn1, mn2, xs, ys):
     return m > a and m > b - tie
 
 
-@kernel(_T2, [(_I32_3, _I32_3, _I32_3, _I64_2, B1, _I32_3, _I32_2, _I32_2, _I32_3)])
-def k_nms(gx, gy, magp, thr2, auto, mapp, queue, counters, nmsmag):
-    """Thesis 3.5.3 on a tile of |G|^2 (halo from the zero-bordered array: outside counts
-    as 0). Fixed thresholds: writes 0 / weak / strong into the padded map and appends
-    strong pixels to the image's queue (footnote 4); auto: keeps the local maxima's |G|^2."""
+@cuda.jit(device=True)
+def _sobel_d(t, cy, cx):
+    """Sobel ``Gx, Gy`` at local ``(cy, cx)`` of a blurred tile whose halo already holds
+    the replicated neighbours (the CPU's ``_sobel_px``)."""
+    gxv = (
+        (t[cy - 1, cx + 1] - t[cy - 1, cx - 1])
+        + 2 * (t[cy, cx + 1] - t[cy, cx - 1])
+        + (t[cy + 1, cx + 1] - t[cy + 1, cx - 1])
+    )
+    gyv = (
+        (t[cy + 1, cx - 1] + 2 * t[cy + 1, cx] + t[cy + 1, cx + 1])
+        - (t[cy - 1, cx - 1] + 2 * t[cy - 1, cx] + t[cy - 1, cx + 1])
+    )
+    return gxv, gyv
+
+
+@kernel(_T2, [(_U8_3, _U8_2, _U8_2, _I64_2, B1, _I64_2, B1, _I32_3, _I32_2, _I32_2, _I32_3, _I32_2)])
+def k_canny_tile(src, bgl, bgr, offs, use_bg, thr2, auto, mapp, queue, counters, nmsmag, hist):
+    """Thesis 3.4 + 3.5.1-3.5.3 fused: background subtraction, Gaussian, Sobel and
+    non-maximum suppression of one ``TILE x TILE`` tile of image ``z`` from one shared-memory
+    tile with a three-pixel halo (one pixel per stencil), so no intermediate image is stored.
+
+    The halo follows each CPU stage's own border rule: the subtracted source is read
+    reflect-101 (the Gaussian's border), the blurred tile holds the blur at the clamped
+    position (Sobel's replicated border) and ``|G|^2`` outside the image is 0 (the NMS's
+    zero border). Fixed thresholds: writes 0 / weak / strong into the padded map and appends
+    strong pixels to the image's queue (footnote 4); auto: keeps the local maxima's |G|^2
+    for ``k_classify`` and counts every pixel's integer |G| into the histogram (integer
+    atomics: deterministic). The histogram and the queue counter are cleared by
+    ``k_hysteresis`` after their last reader, so the next frame starts from zero.
+    """
     z = cuda.blockIdx.z
-    h = gx.shape[1]
-    w = gx.shape[2]
+    h = src.shape[1]
+    w = src.shape[2]
     W = w + 2
     tx = cuda.threadIdx.x
     ty = cuda.threadIdx.y
     tid = ty * TILE + tx
-    tile = cuda.shared.array((_TP, _TP), dtype=np.int32)
-    px0 = cuda.blockIdx.x * TILE
-    py0 = cuda.blockIdx.y * TILE
-    for idx in range(tid, _TP * _TP, TILE * TILE):
-        ly = idx // _TP
-        lx = idx - ly * _TP
-        tile[ly, lx] = magp[z, min(py0 + ly, h + 1), min(px0 + lx, w + 1)]
+    ts = cuda.shared.array((_H3, _H3), dtype=np.int32)
+    tb = cuda.shared.array((_H2, _H2), dtype=np.int32)
+    tm = cuda.shared.array((_H1, _H1), dtype=np.int32)
+    bx0 = cuda.blockIdx.x * TILE
+    by0 = cuda.blockIdx.y * TILE
+    xo = offs[z, 0]
+    yo = offs[z, 1]
+    # the (subtracted) source, reflect-101; ts[ly, lx] is pixel (by0 - 3 + ly, bx0 - 3 + lx)
+    for idx in range(tid, _H3 * _H3, _T2):
+        ly = idx // _H3
+        lx = idx - ly * _H3
+        r = _reflect101(by0 - 3 + ly, h)
+        c = _reflect101(bx0 - 3 + lx, w)
+        if use_bg:
+            if z % 2 == 0:
+                v = sub_px(src, z, r, c, bgl, xo, yo)
+            else:
+                v = sub_px(src, z, r, c, bgr, xo, yo)
+        else:
+            v = np.int32(src[z, r, c])
+        ts[ly, lx] = v
     cuda.syncthreads()
-    x = px0 + tx
-    y = py0 + ty
+    # the blur at the clamped position: tb[ly, lx] is blur(clamp(by0 - 2 + ly), clamp(...));
+    # its 3x3 source neighbourhood always lies inside ts
+    for idx in range(tid, _H2 * _H2, _T2):
+        ly = idx // _H2
+        lx = idx - ly * _H2
+        cy = min(max(by0 - 2 + ly, 0), h - 1) - by0 + 3
+        cx = min(max(bx0 - 2 + lx, 0), w - 1) - bx0 + 3
+        s = (
+            ts[cy - 1, cx - 1] + 2 * ts[cy - 1, cx] + ts[cy - 1, cx + 1]
+            + 2 * (ts[cy, cx - 1] + 2 * ts[cy, cx] + ts[cy, cx + 1])
+            + ts[cy + 1, cx - 1] + 2 * ts[cy + 1, cx] + ts[cy + 1, cx + 1]
+        )
+        tb[ly, lx] = (s + 8) >> 4
+    cuda.syncthreads()
+    # |G|^2 with the zero border: tm[ly, lx] is pixel (by0 - 1 + ly, bx0 - 1 + lx)
+    for idx in range(tid, _H1 * _H1, _T2):
+        ly = idx // _H1
+        lx = idx - ly * _H1
+        yy = by0 - 1 + ly
+        xx = bx0 - 1 + lx
+        m = 0
+        if yy >= 0 and yy < h and xx >= 0 and xx < w:
+            gxv, gyv = _sobel_d(tb, ly + 1, lx + 1)
+            m = gxv * gxv + gyv * gyv
+        tm[ly, lx] = m
+    cuda.syncthreads()
+    x = bx0 + tx
+    y = by0 + ty
     if x < w and y < h:
-        m = tile[ty + 1, tx + 1]
+        gxv, gyv = _sobel_d(tb, ty + 2, tx + 2)
+        m = tm[ty + 1, tx + 1]
         keep = _nms_keep_d(
-            tile[ty, tx], tile[ty, tx + 1], tile[ty, tx + 2],
-            tile[ty + 1, tx], m, tile[ty + 1, tx + 2],
-            tile[ty + 2, tx], tile[ty + 2, tx + 1], tile[ty + 2, tx + 2],
-            gx[z, y, x], gy[z, y, x],
+            tm[ty, tx], tm[ty, tx + 1], tm[ty, tx + 2],
+            tm[ty + 1, tx], m, tm[ty + 1, tx + 2],
+            tm[ty + 2, tx], tm[ty + 2, tx + 1], tm[ty + 2, tx + 2],
+            gxv, gyv,
         )
         if auto:
             nmsmag[z, y, x] = m if keep else 0
+            b = 0
+            if m > 0:
+                b = np.int64(math.sqrt(np.float64(m)))
+            cuda.atomic.add(hist, (z, b), 1)
         else:
             v = 0
             if keep and m > thr2[z, 0]:
@@ -319,8 +299,8 @@ def k_classify(nmsmag, thr2, mapp, queue, counters):
             queue[z, slot] = (y + 1) * (w + 2) + (x + 1)
 
 
-@kernel(_HYST_TPB, [(_I32_3, _I32_2, _I32_2)])
-def k_hysteresis(mapp, queue, counters):
+@kernel(_HYST_TPB, [(_I32_3, _I32_2, _I32_2, _I32_2)])
+def k_hysteresis(mapp, queue, counters, hist):
     """Thesis 3.5.4: growth from the strong queue, one block per image.
 
     Level ``[head, tail)`` of the queue is shared out among the threads. A weak neighbour is
@@ -331,20 +311,27 @@ def k_hysteresis(mapp, queue, counters):
     shared tail for the next level. The set of promoted pixels (the closure of the strong
     pixels over weak 8-neighbours) does not depend on the order, and the points are emitted
     in raster order from the map, so the result is the CPU's. ``counters[z, 1]`` ends as
-    the queue's length (strong pixels and overflow).
+    the queue's length (strong pixels and overflow). The strong count ``counters[z, 0]``
+    and the histogram ``hist[z]`` have had their last reader when this block starts
+    (``k_auto`` ran before), so it clears them for the next frame: the fused kernel's
+    blocks cannot clear what their neighbours are adding to.
     """
     z = cuda.blockIdx.x
     tid = cuda.threadIdx.x
     nt = cuda.blockDim.x
     W = mapp.shape[2]
-    ht = cuda.shared.array(2, dtype=np.int32)
+    ht = cuda.shared.array(2, dtype=np.int32)  # ht[1]: the queue's tail
     stack = cuda.local.array(_HYST_STACK, dtype=np.int32)
     if tid == 0:
-        ht[0] = 0
         ht[1] = counters[z, 0]
+        counters[z, 0] = 0
+    for i in range(tid, hist.shape[1], nt):
+        hist[z, i] = 0
     cuda.syncthreads()
+    # two barriers per level: every thread keeps the same head itself, so only the tail is
+    # shared (read by all before anyone appends; appends all done before the next read)
+    head = 0
     while True:
-        head = ht[0]
         tail = ht[1]
         cuda.syncthreads()  # everyone has read the level before it grows
         if head >= tail:
@@ -372,10 +359,8 @@ def k_hysteresis(mapp, queue, counters):
                                 else:
                                     slot = cuda.atomic.add(ht, 1, 1)
                                     queue[z, slot] = qr * W + qc
-        cuda.syncthreads()
-        if tid == 0:
-            ht[0] = tail
-        cuda.syncthreads()
+        head = tail
+        cuda.syncthreads()  # the level's appends are in
     if tid == 0:
         counters[z, 1] = ht[1]
 
@@ -428,57 +413,90 @@ def _in_annulus_d(gates, z, x, y):
     return d2 >= rin2 and d2 <= rout2
 
 
-@kernel(_T2, [(_U8_3, _U8_2, _U8_2, _I64_2, _I32_3, I64, I64, B1, _F64_2, B1)])
-def k_gate(src, bgl, bgr, offs, mapp, tau9, band, foreground, gates, annulus):
-    """The CPU detector's edge gates on the device, one thread per pixel, between hysteresis
-    and compaction: an edge pixel stays when it lies on the boundary of the region that
-    differs from the background (``foreground``; ``background.gate_edges_pair``, beyond
-    thesis 3.4) and inside image z's annulus when ``gates[z, 3] > 0`` (``annulus``;
-    ``roi.annulus_gate_pair``, beyond 3.6). Each pixel's tests read only the frame, the
-    background and its own cell, so the result is the CPU's (both keep a point iff both
-    predicates hold) and race-free."""
-    z = cuda.blockIdx.z
+@kernel(_EMIT_TPB, [(_U8_3, _U8_2, _U8_2, _I64_2, _I32_3, I64, I64, B1, _F64_2, B1, _I32_2)])
+def k_gate(src, bgl, bgr, offs, mapp, tau9, band, foreground, gates, annulus, bcount):
+    """The CPU detector's edge gates on the device and the first pass of the compaction,
+    between hysteresis and :func:`k_emit`. Block ``b`` of image ``z = blockIdx.y`` takes
+    raster pixels ``[b * blockDim, (b + 1) * blockDim)``, one per thread.
+
+    An edge pixel stays when it lies on the boundary of the region that differs from the
+    background (``foreground``; ``background.gate_edges_pair``, beyond thesis 3.4) and
+    inside image z's annulus when ``gates[z, 3] > 0`` (``annulus``; ``roi.annulus_gate_pair``,
+    beyond 3.6). Each pixel's tests read only the frame, the background and its own cell,
+    so the result is the CPU's (both keep a point iff both predicates hold) and race-free.
+    With both gates off it only counts. ``bcount[z, b]``: the block's edge pixels after the
+    gates (a shared-memory integer sum, so order-independent)."""
+    z = cuda.blockIdx.y
+    b = cuda.blockIdx.x
+    tid = cuda.threadIdx.x
     h = src.shape[1]
     w = src.shape[2]
-    x, y = cuda.grid(2)
-    if x < w and y < h and mapp[z, y + 1, x + 1] == EDGE:
-        keep = True
-        if annulus and gates[z, 3] > 0.0:
-            keep = _in_annulus_d(gates, z, x, y)
-        if keep and foreground:
-            xo = offs[z, 0]
-            yo = offs[z, 1]
-            if z % 2 == 0:
-                keep = _on_boundary_d(src, bgl, z, x, y, xo, yo, tau9, band, h, w)
+    cnt = cuda.shared.array(1, dtype=np.int32)
+    if tid == 0:
+        cnt[0] = 0
+    cuda.syncthreads()
+    p = b * cuda.blockDim.x + tid
+    if p < h * w:
+        y = p // w
+        x = p - y * w
+        if mapp[z, y + 1, x + 1] == EDGE:
+            keep = True
+            if annulus and gates[z, 3] > 0.0:
+                keep = _in_annulus_d(gates, z, x, y)
+            if keep and foreground:
+                xo = offs[z, 0]
+                yo = offs[z, 1]
+                if z % 2 == 0:
+                    keep = _on_boundary_d(src, bgl, z, x, y, xo, yo, tau9, band, h, w)
+                else:
+                    keep = _on_boundary_d(src, bgr, z, x, y, xo, yo, tau9, band, h, w)
+            if keep:
+                cuda.atomic.add(cnt, 0, 1)
             else:
-                keep = _on_boundary_d(src, bgr, z, x, y, xo, yo, tau9, band, h, w)
-        if not keep:
-            mapp[z, y + 1, x + 1] = 0
+                mapp[z, y + 1, x + 1] = 0
+    cuda.syncthreads()
+    if tid == 0:
+        bcount[z, b] = cnt[0]
 
 
-@kernel(_EMIT_TPB, [(_I32_3, _U8_3, _I32_3, arr(np.int64, 1))])
-def k_emit(mapp, edges, points, npts):
-    """Edge map (0/255) and points ``[x, y]`` in raster order, one block per image.
+@kernel(_EMIT_TPB, [(_I32_3, _I32_2, _U8_3, _I32_3, arr(np.int64, 1))])
+def k_emit(mapp, bcount, edges, points, npts):
+    """Edge map (0/255) and points ``[x, y]`` in raster order: the second pass of a
+    multi-block compaction (the first is :func:`k_gate`'s per-block counts).
 
-    Thread t owns a contiguous run of rows: it counts their edge pixels, a Hillis-Steele
-    scan in shared memory turns the counts into offsets, then it writes its rows in order.
+    Block ``b`` of image ``z = blockIdx.y`` owns raster pixels ``[b * blockDim, (b + 1) *
+    blockDim)``, one per thread. Its first output slot is the sum of the earlier blocks'
+    counts (each thread adds a strided share, one integer atomic each into shared memory);
+    a Hillis-Steele scan of the edge flags in shared memory gives each pixel its slot within
+    the block. The list is therefore in raster order whatever the (racy) order of the
+    hysteresis queue, and equals the CPU's; the last block writes the image's count.
     """
-    z = cuda.blockIdx.x
+    z = cuda.blockIdx.y
+    b = cuda.blockIdx.x
     tid = cuda.threadIdx.x
     nt = cuda.blockDim.x
     h = edges.shape[1]
     w = edges.shape[2]
     scan = cuda.shared.array(_EMIT_TPB, dtype=np.int32)
-    rp = (h + nt - 1) // nt
-    r0 = min(h, tid * rp)
-    r1 = min(h, r0 + rp)
+    base = cuda.shared.array(1, dtype=np.int32)
+    if tid == 0:
+        base[0] = 0
+    p = b * nt + tid
+    y = 0
+    x = 0
     mine = 0
-    for r in range(r0, r1):
-        for c in range(w):
-            if mapp[z, r + 1, c + 1] == EDGE:
-                mine += 1
+    if p < h * w:
+        y = p // w
+        x = p - y * w
+        if mapp[z, y + 1, x + 1] == EDGE:
+            mine = 1
     scan[tid] = mine
-    cuda.syncthreads()
+    cuda.syncthreads()  # base cleared and every flag in place
+    acc = 0
+    for j in range(tid, b, nt):
+        acc += bcount[z, j]
+    if acc != 0:
+        cuda.atomic.add(base, 0, acc)
     off = 1
     while off < nt:
         v = 0
@@ -488,18 +506,17 @@ def k_emit(mapp, edges, points, npts):
         scan[tid] += v
         cuda.syncthreads()
         off *= 2
-    k = scan[tid] - mine
-    for r in range(r0, r1):
-        for c in range(w):
-            if mapp[z, r + 1, c + 1] == EDGE:
-                points[z, k, 0] = c
-                points[z, k, 1] = r
-                k += 1
-                edges[z, r, c] = 255
-            else:
-                edges[z, r, c] = 0
-    if tid == nt - 1:
-        npts[z] = scan[tid]
+    cuda.syncthreads()  # the base's atomics are in (nt == 1 runs no scan step)
+    if p < h * w:
+        if mine == 1:
+            k = base[0] + scan[tid] - 1
+            points[z, k, 0] = x
+            points[z, k, 1] = y
+            edges[z, y, x] = 255
+        else:
+            edges[z, y, x] = 0
+    if b == cuda.gridDim.x - 1 and tid == nt - 1:
+        npts[z] = base[0] + scan[tid]
 
 
 # ----------------------------------------------------------------------------------------
@@ -514,10 +531,11 @@ class CudaCannyWorkspace:
 
     The small per-frame arrays travel in two :class:`~throwcli.stages.cuda_common.Packed`
     buffers, one copy each: ``pin`` (to the device: offsets, squared fixed thresholds,
-    automatic-threshold parameters, a consumer's radius windows, RANSAC stream keys and
-    annulus gates, and the images last, so a copy of the first ``n`` images is one prefix)
-    and ``pout`` (back: edge counts, thresholds used, a consumer's packed RANSAC winners,
-    edge maps last).
+    automatic-threshold parameters, a consumer's radius windows, RANSAC stream keys,
+    annulus gates and the frame's full-frame offsets, and the images last, so a copy of the
+    first ``n`` images is one prefix) and ``pout`` (back: edge counts, thresholds used, a
+    consumer's packed RANSAC winners, finished circles and triangulated point, edge maps
+    last).
     """
 
     def __init__(self, height: int, width: int, n_images: int = 2):
@@ -527,9 +545,9 @@ class CudaCannyWorkspace:
         s = self.stream
         self.pin = Packed([("offs", (n, 2), np.int64), ("thr2", (n, 2), np.int64), ("params", 5, np.float64),
                            ("rwin", (2, n), np.float64), ("keys", n, np.uint64), ("gates", (n, 4), np.float64),
-                           ("src", (n, h, w), np.uint8)], s)
+                           ("frame_offs", (n, 2), np.int64), ("src", (n, h, w), np.uint8)], s)
         self.pout = Packed([("npts", n, np.int64), ("used", (n, 2), np.float64), ("best", n, np.int64),
-                            ("edges", (n, h, w), np.uint8)], s)
+                            ("fits", (n, 5), np.float64), ("tri", 7, np.float64), ("edges", (n, h, w), np.uint8)], s)
         self.h_src, self.h_offs, self.h_thr2 = self.pin.h["src"], self.pin.h["offs"], self.pin.h["thr2"]
         self.h_params, self.h_rwin, self.h_keys = self.pin.h["params"], self.pin.h["rwin"], self.pin.h["keys"]
         self.d_src, self.d_offs, self.d_thr2 = self.pin.d["src"], self.pin.d["offs"], self.pin.d["thr2"]
@@ -539,16 +557,15 @@ class CudaCannyWorkspace:
         self.d_npts, self.d_used, self.d_edges = self.pout.d["npts"], self.pout.d["used"], self.pout.d["edges"]
         self._fixed_used = np.zeros((n, 2), np.float64)
         self._auto = True
-        self.d_blur = cuda.device_array((n, h, w), np.uint8, stream=s)
-        self.d_gx = cuda.device_array((n, h, w), np.int32, stream=s)
-        self.d_gy = cuda.device_array((n, h, w), np.int32, stream=s)
-        self.d_magp = cuda.to_device(np.zeros((n, h + 2, w + 2), np.int32), stream=s)
         self.d_mapp = cuda.to_device(np.zeros((n, h + 2, w + 2), np.int32), stream=s)
         self.d_nmsmag = cuda.device_array((n, h, w), np.int32, stream=s)
         self.d_queue = cuda.device_array((n, h * w), np.int32, stream=s)
         self.d_counters = cuda.to_device(np.zeros((n, 2), np.int32), stream=s)
         self.d_hist = cuda.to_device(np.zeros((n, N_BINS), np.int32), stream=s)
         self.d_points = cuda.device_array((n, h * w, 2), np.int32, stream=s)
+        #: blocks of the compaction per image (k_gate counts, k_emit writes)
+        self.emit_blocks = blocks1(h * w, _EMIT_TPB)
+        self.d_bcount = cuda.device_array((n, self.emit_blocks), np.int32, stream=s)
         self._dummy_bg = cuda.to_device(np.zeros((1, 1), np.uint8), stream=s)
         self.bg = None  # (left, right) device backgrounds, see set_backgrounds
         self._bg_shapes = None
@@ -579,22 +596,20 @@ class CudaCannyWorkspace:
             bgl, bgr = self.bg
         else:
             bgl = bgr = self._dummy_bg
-        k_blur[grid, block, s](self.d_src, bgl, bgr, self.d_offs, use_bg, self.d_blur, self.d_hist, self.d_counters)
-        k_sobel[grid, block, s](self.d_blur, self.d_gx, self.d_gy, self.d_magp, auto, self.d_hist)
+        k_canny_tile[grid, block, s](self.d_src, bgl, bgr, self.d_offs, use_bg, self.d_thr2, auto, self.d_mapp,
+                                     self.d_queue, self.d_counters, self.d_nmsmag, self.d_hist)
         if auto:
             k_auto[blocks1(n, _AUTO_TPB), _AUTO_TPB, s](self.d_hist[:n] if n < self.n_images else self.d_hist,
                                                         self.d_params, self.d_used, self.d_thr2)
-        k_nms[grid, block, s](self.d_gx, self.d_gy, self.d_magp, self.d_thr2, auto, self.d_mapp,
-                              self.d_queue, self.d_counters, self.d_nmsmag)
-        if auto:
             k_classify[grid, block, s](self.d_nmsmag, self.d_thr2, self.d_mapp, self.d_queue, self.d_counters)
-        k_hysteresis[n, _HYST_TPB, s](self.d_mapp, self.d_queue, self.d_counters)
-        if gate is not None or annulus:
-            tau9, band = gate if gate is not None else (0, 0)
-            k_gate[grid, block, s](self.d_src, bgl if self.bg is None else self.bg[0],
-                                   bgr if self.bg is None else self.bg[1], self.d_offs, self.d_mapp, tau9, band,
-                                   gate is not None, self.d_gates, bool(annulus))
-        k_emit[n, _EMIT_TPB, s](self.d_mapp, self.d_edges, self.d_points, self.d_npts)
+        k_hysteresis[n, _HYST_TPB, s](self.d_mapp, self.d_queue, self.d_counters, self.d_hist)
+        tau9, band = gate if gate is not None else (0, 0)
+        bgl_g = bgl if self.bg is None else self.bg[0]
+        bgr_g = bgr if self.bg is None else self.bg[1]
+        egrid = (self.emit_blocks, n)
+        k_gate[egrid, _EMIT_TPB, s](self.d_src, bgl_g, bgr_g, self.d_offs, self.d_mapp, tau9, band, gate is not None,
+                                    self.d_gates, bool(annulus), self.d_bcount)
+        k_emit[egrid, _EMIT_TPB, s](self.d_mapp, self.d_bcount, self.d_edges, self.d_points, self.d_npts)
 
     def upload(self, subs, offsets, lows, highs, auto: bool, auto_params=None, gates=None) -> int:
         """Fill the input pack (images, offsets, thresholds or automatic-threshold
@@ -650,6 +665,13 @@ class CudaCannyWorkspace:
         return self.fetch_frame(n)[2].copy()
 
 
+def _workspace(ws, h, w, n):
+    """``ws`` checked, or the standalone calls' cached workspace for ``n`` images of h x w."""
+    if ws is None:
+        ws = standalone_workspace("canny", (h, w, n), lambda: CudaCannyWorkspace(h, w, n))
+    return check_workspace(ws, CudaCannyWorkspace, h, w, n)
+
+
 def canny(image, low=None, high=None, *, auto=False, workspace=None, auto_params=None) -> CannyResult:
     """Canny edge detector (thesis 3.5) on one 8-bit grey image, on the GPU.
 
@@ -659,7 +681,7 @@ def canny(image, low=None, high=None, *, auto=False, workspace=None, auto_params
     """
     img = check_image(image)
     h, w = img.shape
-    ws = check_workspace(workspace, CudaCannyWorkspace, h, w, 1)
+    ws = _workspace(workspace, h, w, 1)
     lo, hi = check_thresholds(config.CANNY_LOW if low is None else low, config.CANNY_HIGH if high is None else high)
     params = auto_params_or_default(auto_params)
     ws.upload(img[np.newaxis], np.zeros((1, 2), np.int64), [lo], [hi], bool(auto), params)
@@ -694,7 +716,7 @@ def run_pair_device(subs, backgrounds, offsets, lows, highs, auto, workspace, au
     """
     subs = check_subimages(subs)
     n, h, w = subs.shape
-    ws = check_workspace(workspace, CudaCannyWorkspace, h, w, n)
+    ws = _workspace(workspace, h, w, n)
     if not (isinstance(backgrounds, str) and backgrounds == "resident"):
         ws.set_backgrounds(backgrounds)
     use_bg = ws.bg is not None and subtract
@@ -752,7 +774,7 @@ def edges_batch(subs, backgrounds, offsets, lows, highs, auto, workspace=None, a
         raise ParameterError("subs", f"must be a (B, 2, h, w) uint8 array; got {subs.shape} {subs.dtype}")
     B, _, h, w = subs.shape
     n = 2 * B
-    ws = check_workspace(workspace, CudaCannyWorkspace, h, w, n)
+    ws = _workspace(workspace, h, w, n)
     run_pair_device(
         np.ascontiguousarray(subs.reshape(n, h, w)), backgrounds, np.asarray(offsets).reshape(n, 2),
         np.asarray(lows, np.float64).reshape(n), np.asarray(highs, np.float64).reshape(n), auto, ws, auto_params,

@@ -27,7 +27,11 @@ SplitMix64 in the package), and ``random_index_d`` composes it as ``rng.random_i
 
 from __future__ import annotations
 
+import ast
+import inspect
 import math
+import textwrap
+import types
 from dataclasses import dataclass
 
 import numba
@@ -35,6 +39,7 @@ import numpy as np
 from numba import config as _nbconfig
 from numba import cuda
 from numba import types as nbt
+from numba.core.dispatcher import Dispatcher
 
 from throwcli import config
 from throwcli.stages import rng as _rng
@@ -136,6 +141,25 @@ def precompile(dispatchers=None) -> int:
             spec.dispatcher.compile(sig)
             n += 1
     return n
+
+
+#: Workspaces of the standalone calls (``canny``, ``edges_pair``, ``hough_circle``,
+#: ``ransac_circle``, ... called without one), by kind and size: made on the first call of
+#: a size and reused, so a standalone call allocates and pins nothing after its first.
+_STANDALONE: dict = {}
+#: Sizes kept per kind (the oldest is dropped beyond this; a flight uses one size).
+STANDALONE_SIZES = 8
+
+
+def standalone_workspace(kind: str, key: tuple, make):
+    """The cached workspace of ``kind`` for ``key``, made by ``make()`` on first use."""
+    store = _STANDALONE.setdefault(kind, {})
+    ws = store.get(key)
+    if ws is None:
+        if len(store) >= STANDALONE_SIZES:
+            store.pop(next(iter(store)))
+        ws = store[key] = make()
+    return ws
 
 
 def grid2(h: int, w: int, nz: int = 1) -> tuple[tuple[int, int, int], tuple[int, int]]:
@@ -259,6 +283,97 @@ else:  # pragma: no cover - needs a GPU
     def f64_bits(x):
         """The IEEE-754 bits of a double as int64 (monotonic in x for x >= 0)."""
         return libdevice.double_as_longlong(x)
+
+
+# ----------------------------------------------------------------------------------------
+# device twins compiled from the CPU kernels' own bodies
+# ----------------------------------------------------------------------------------------
+class _RoundProducts(ast.NodeTransformer):
+    """Every product ``a * b`` as ``mul_rn(a, b)`` and ``x ** 2`` as ``mul_rn(x, x)``: a
+    product that is a call is never contracted into a fused multiply-add, so each sum sees
+    the correctly rounded product, as on the CPU. ``mul_rn`` computes in doubles, so a twin
+    body must not multiply integers (an index ``2 * c`` is written ``c + c``)."""
+
+    def visit_BinOp(self, node):
+        self.generic_visit(node)
+        if isinstance(node.op, ast.Mult):
+            call = ast.Call(func=ast.Name("mul_rn", ast.Load()), args=[node.left, node.right], keywords=[])
+            return ast.copy_location(call, node)
+        if isinstance(node.op, ast.Pow) and isinstance(node.right, ast.Constant) and node.right.value == 2:
+            call = ast.Call(func=ast.Name("mul_rn", ast.Load()), args=[node.left, node.left], keywords=[])
+            return ast.copy_location(call, node)
+        return node
+
+    def visit_AugAssign(self, node):
+        self.generic_visit(node)
+        if isinstance(node.op, ast.Mult):
+            raise NotImplementedError("x *= y in a twin body: write x = x * y")
+        return node
+
+
+def _rounded_function(py, namespace: dict):
+    """``py`` rebuilt from its source with rounded products (:class:`_RoundProducts`),
+    defined in ``namespace`` (which must hold, or is given, ``mul_rn``)."""
+    lines, first = inspect.getsourcelines(py)
+    tree = ast.parse(textwrap.dedent("".join(lines)))
+    tree.body[0].decorator_list = []
+    tree = ast.fix_missing_locations(_RoundProducts().visit(tree))
+    ast.increment_lineno(tree, first - 1)
+    namespace.setdefault("mul_rn", mul_rn)
+    exec(compile(tree, inspect.getsourcefile(py) or "<twin>", "exec"), namespace)  # noqa: S102 - our own source
+    return namespace[py.__name__]
+
+
+def _numpy_for_devices() -> types.ModuleType:
+    """``np`` as the compiled CPU bodies see it on the device: numba-cuda types numpy's
+    scalar casts and constants but has no device loop for its ufuncs on scalars
+    (``np.sqrt`` fails to lower), so those names are the ``math`` functions numba-cuda
+    compiles to libdevice (the same IEEE results on scalars)."""
+    mod = types.ModuleType("numpy_device")
+    for name in ("float64", "float32", "int64", "int32", "int8", "uint8", "uint32", "uint64", "nan", "inf", "pi"):
+        setattr(mod, name, getattr(np, name))
+    for name, fn in (("sqrt", math.sqrt), ("arctan", math.atan), ("tan", math.tan), ("sin", math.sin),
+                     ("cos", math.cos), ("arcsin", math.asin), ("arccos", math.acos), ("arctan2", math.atan2),
+                     ("exp", math.exp), ("log", math.log), ("isfinite", math.isfinite), ("isnan", math.isnan),
+                     ("floor", math.floor), ("ceil", math.ceil), ("hypot", math.hypot)):
+        setattr(mod, name, fn)
+    return mod
+
+
+# in the simulator the bodies run as Python on numpy scalars, exactly as written
+_NP_DEVICE = np if SIM else _numpy_for_devices()
+
+
+def device_twin(disp, overrides=None):
+    """A CPU kernel's own Python body compiled as a numba-cuda device function, with its
+    products rounded (:class:`_RoundProducts`), so it computes what the CPU kernel computes
+    (divisions and square roots are IEEE on both; libdevice's transcendental functions may
+    differ from the host's libm in the last bit).
+
+    Every CPU kernel (a numba dispatcher) the body names as a global is replaced by its own
+    device twin, made the same way (device code cannot call CPU dispatchers); ``overrides``
+    maps a global name to a ready device function instead (for a callee whose CPU body
+    cannot run on the device).
+    """
+    overrides = dict(overrides or {})
+    py = disp.py_func
+    ns = dict(py.__globals__)
+    if ns.get("np") is np:
+        ns["np"] = _NP_DEVICE
+    for name in py.__code__.co_names:
+        if name in overrides:
+            ns[name] = overrides[name]
+        elif isinstance(ns.get(name), Dispatcher):
+            ns[name] = device_twin(ns[name], overrides)
+    ns["mul_rn"] = mul_rn
+    return cuda.jit(device=True)(_rounded_function(py, ns))
+
+
+def rounded_device(fn):
+    """``cuda.jit(device=True)`` of a twin written for the device, with its products rounded
+    as :func:`device_twin` rounds the CPU's (defined in its own module's namespace, so it
+    may call functions defined after it)."""
+    return cuda.jit(device=True)(_rounded_function(fn, fn.__globals__))
 
 
 # ----------------------------------------------------------------------------------------

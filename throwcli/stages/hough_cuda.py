@@ -48,6 +48,7 @@ from throwcli.stages.cuda_common import (
     k_fill_i32,
     k_fill_i64,
     kernel,
+    standalone_workspace,
 )
 from throwcli.stages.hough import (
     build_offsets,
@@ -351,7 +352,8 @@ def hough_circle(
         return CircleFit.failed(CIRCLE_NO_EDGES)
     if n < 3:
         return CircleFit.failed(CIRCLE_TOO_FEW)
-    ws = workspace if workspace is not None else CudaHoughWorkspace((h, w), nr, hi)
+    ws = workspace if workspace is not None else standalone_workspace(
+        "hough", (h, w), lambda: CudaHoughWorkspace((h, w), nr, hi))
     ws.ensure((h, w), nr, hi)
     d_e, d_p = _upload(ws, e, pts)
     vote_device(ws, d_e, 0, d_p, n, lo, hi, strategy, method)

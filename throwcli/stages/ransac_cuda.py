@@ -45,6 +45,7 @@ from throwcli.stages.cuda_common import (
     count_circle_hits_d,
     grid2,
     kernel,
+    standalone_workspace,
     trial_circle_d,
 )
 from throwcli.stages.fit import refine_circle
@@ -312,7 +313,8 @@ def finish_all(points, n_points, st, best, keys, refine, out, rng, circ) -> None
 def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, streams, out, workspace, rng):
     m = points.shape[0]
     trials = _cpu.check_trials(trials)
-    ws = workspace if workspace is not None else CudaRansacWorkspace(shape, trials, m)
+    ws = workspace if workspace is not None else standalone_workspace(
+        "ransac", tuple(shape), lambda: CudaRansacWorkspace(shape, trials, m))
     ws.ensure(shape, trials, m)
     pk = ws.pack
     nmax = max(1, int(np.max(n_points[:m])))
