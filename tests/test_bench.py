@@ -302,3 +302,23 @@ def test_unknown_reference_is_a_parameter_error():
     with pytest.raises(ParameterError) as e:
         B.BenchOptions(references=("opencv", "halcon")).validate()
     assert e.value.param == "references"
+
+
+@pytest.mark.parametrize("decode", [False, True])
+def test_lockstep_throughput_counts_every_pass(tmp_path, decode):
+    """The throughput mode's figure: passes x frames detected, from memory or from disk."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from conftest import write_tiny_flight
+
+    from throwcli.bench.throughput import lockstep_throughput
+    from throwcli.config import DetectParams
+    from throwcli.errors import ParameterError
+
+    ff = B.load_frames(write_tiny_flight(tmp_path / "tiny"))
+    tp = lockstep_throughput([ff, ff], DetectParams(threshold_mode="default", backend="cpu"), 3, decode=decode)
+    assert (tp.flights, tp.replays, tp.frames) == (2, 3, 2 * 3 * len(ff.frames))
+    assert tp.wall_s > 0 and tp.fps > 0
+    with pytest.raises(ParameterError):
+        lockstep_throughput([ff], DetectParams(), 0)

@@ -415,3 +415,54 @@ def test_auto_thresholds_follow_contrast():
         f, b = ball_frame(r=70.0, contrast=contrast, sigma=0.0)
         his.append(canny(naive_subtract(f, b, 0, 0), auto=True).high)
     assert his[1] > 1.5 * his[0]
+
+
+# ---- many stereo frames per call (the throughput mode) ---------------------------------
+@pytest.mark.parametrize("mode", ["plain", "subtract", "gate", "subtract-gate"])
+@pytest.mark.parametrize("auto", [False, True])
+def test_edges_frames_equal_each_frames_pair(mode, auto):
+    """Frame s of an edges_frames call (images 2s, 2s+1) gives exactly what edges_pair gives
+    for that frame alone: its backgrounds, offsets, thresholds and annulus."""
+    from throwcli.stages.canny import edges_frames
+
+    h, w = 60, 72
+    rng = np.random.default_rng(3)
+    bgl = textured_background(160, 200, rng).astype(np.uint8)
+    bgr = textured_background(160, 200, rng).astype(np.uint8)
+    n = 3
+    subs = np.zeros((2 * n, h, w), np.uint8)
+    offs = np.zeros((2 * n, 2), np.int64)
+    ann = np.zeros((2 * n, 4))
+    for k in range(2 * n):
+        x0, y0 = int(rng.integers(0, 200 - w)), int(rng.integers(0, 160 - h))
+        offs[k] = (x0, y0)
+        crop = (bgl if k % 2 == 0 else bgr)[y0:y0 + h, x0:x0 + w].astype(float)
+        yy, xx = np.mgrid[0:h, 0:w]
+        disk = (xx - 30.5 - k) ** 2 + (yy - 28.0) ** 2 <= 14.0 ** 2
+        subs[k] = np.clip(crop + 90 * disk + rng.normal(0, 3, (h, w)), 0, 255).astype(np.uint8)
+        if k // 2 != 1:  # frame 1 without an annulus
+            ann[k] = (30.5 + k, 28.0, 8.0, 20.0)
+    lows = rng.uniform(10, 20, 2 * n)
+    highs = lows + rng.uniform(15, 30, 2 * n)
+    bgs = (bgl, bgr) if mode in ("subtract", "subtract-gate") else None
+    gate_bgs = (bgl, bgr) if mode in ("gate", "subtract-gate") else None
+    masks = np.zeros((2 * n, h, w), np.uint8)
+    ws = CannyWorkspace(h, w, 2 * n)
+    e, p, c = edges_frames(subs, bgs, offs, lows, highs, auto, ws,
+                           gate=(gate_bgs, 12.0, 2, masks) if gate_bgs is not None else None, annulus=ann)
+    e, p, c = e.copy(), p.copy(), c.copy()
+    used = ws.used[: 2 * n].copy()
+    one = CannyWorkspace(h, w, 2)
+    for s in range(n):
+        i = slice(2 * s, 2 * s + 2)
+        gate = ForegroundGate(gate_bgs, offs[i], 12.0, 2, np.zeros((2, h, w), np.uint8)) if gate_bgs is not None else None
+        ann_s = ann[i] if s != 1 else None
+        e1, p1, c1 = edges_pair(subs[i], bgs, offs[i], lows[i], highs[i], auto, one, gate=gate, annulus=ann_s)
+        np.testing.assert_array_equal(e[i], e1)
+        np.testing.assert_array_equal(c[i], c1)
+        for k in range(2):
+            np.testing.assert_array_equal(p[2 * s + k, : c1[k]], p1[k, : c1[k]])
+        np.testing.assert_array_equal(used[i], one.used[:2])
+    assert c.min() > 0
+    with pytest.raises(ParameterError):
+        edges_frames(subs[:3], None, offs[:3], lows[:3], highs[:3], auto, ws)

@@ -224,3 +224,42 @@ def test_backward_pass_redetects_failed_frames_from_the_later_track(tiny_flight)
     assert frames[0].ok and frames[0].windows != (config.RADIUS_INITIAL, config.RADIUS_INITIAL)
     assert np.linalg.norm(frames[0].X_world - res.frames[0].X_world) < 2e-3
     assert all(a is b for a, b in zip(frames[1:], kept))
+
+
+def test_lockstep_equals_detect_frame_by_frame(tiny_flight):
+    """The throughput mode (frame k of several streams per kernel call) gives every stream
+    exactly the results of FrameDetector.detect on its frames in order; two flights (with
+    and without background) and streams of different lengths side by side."""
+    from throwcli.detect.lockstep import Stream, detect_lockstep
+
+    flights = [load_flight(tiny_flight), load_flight(Path(__file__).resolve().parents[1] / "flights" / "sample_plain")]
+
+    def make(fl, background=True):
+        p = resolve_params(fl, DetectParams(threshold_mode="default", backend="cpu", background=background))
+        return FrameDetector(fl, p, "cpu")
+
+    plan = [(flights[0], True, None), (flights[0], True, 3), (flights[1], True, 24), (flights[1], False, 24),
+            (flights[1], True, 24)]
+    streams, ref = [], []
+    for fl, bg, n in plan:
+        frames = fl.frames[:n] if n else fl.frames
+        pairs = {f: fl.load_pair(f) for f in frames}
+        d = make(fl, bg)
+        ref.append([d.detect(f, *pairs[f]) for f in frames])
+        streams.append(Stream(make(fl, bg), frames, lambda k, fr=frames, pr=pairs: pr[fr[k]]))
+    got: dict[int, list] = {}
+    n = detect_lockstep(streams, lambda i, k, r: got.setdefault(i, []).append(r), max_frames=2)
+    assert n == sum(len(r) for r in ref)
+
+    def key(r):
+        q = r.quality
+        return (r.frame, r.status, r.message, r.left, r.right, r.uv_left, r.uv_right,
+                None if r.X_world is None else r.X_world.tobytes(), repr(r.residual), r.verdict, r.thresholds,
+                r.windows, r.background, None if q is None else repr(q))
+
+    for i, rs in enumerate(ref):
+        assert [key(r) for r in got[i]] == [key(r) for r in rs]
+    assert sum(r.ok for r in ref[2]) > 10
+    with pytest.raises(ParameterError):
+        p = resolve_params(flights[0], DetectParams(detector="hough", backend="cpu"))
+        detect_lockstep([Stream(FrameDetector(flights[0], p, "cpu"), flights[0].frames, lambda k: None)])

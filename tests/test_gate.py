@@ -239,3 +239,45 @@ def test_crop_prior_is_not_used_with_a_background_or_a_clamped_crop(detector):
     W, H = fl.calibration.image_size
     for clamped in (((0, 250), (1000, 260)), ((900, 250), (1000, H - 300))):
         assert det.expected_views(0, clamped, shape, with_background=False) is None
+
+
+# --- the track's prediction kernel -----------------------------------------------------------
+
+
+def _predict_ref(hist, frame, npoints, max_gap):
+    """Least-squares line per coordinate (np.polyfit) through the last ``npoints`` positions
+    within ``2 npoints`` frames of the newest; None when the newest is over ``max_gap`` away
+    or fewer than two remain."""
+    last = hist[-npoints:]
+    if not last or abs(frame - last[-1][0]) > max_gap:
+        return None
+    use = [(f, X) for f, X in last if abs(last[-1][0] - f) < 2 * npoints]
+    if len(use) < 2:
+        return None
+    f = np.array([a for a, _ in use], float)
+    X = np.array([b for _, b in use])
+    fit = [np.polyval(np.polyfit(f, X[:, j], 1), frame) for j in range(3)]
+    return np.array(fit), abs(frame - use[-1][0]), len(use)
+
+
+@pytest.mark.parametrize("order", ["forward", "backward", "gappy", "stale"])
+def test_track_predict_is_the_least_squares_line(order):
+    from throwcli.stages.roi import track_predict
+
+    rng = np.random.default_rng(len(order))
+    frames = {"forward": list(range(3, 13)), "backward": list(range(30, 20, -1)),
+              "gappy": [1, 2, 3, 9, 10, 14, 15], "stale": [1, 2]}[order]
+    X0, v = np.array([0.1, -0.2, 2.5]), np.array([0.003, 0.02, -0.04])
+    hist = [(f, X0 + v * f + rng.normal(0, 1e-3, 3)) for f in frames]
+    for target in (frames[-1] + 1, frames[-1] + 3, frames[-1] - 2, frames[-1] + 9):
+        ref = _predict_ref(hist, target, config.PREDICT_POINTS, config.GATE_MAX_GAP)
+        hf = np.array([f for f, _ in hist], np.int64)
+        hX = np.array([X for _, X in hist])
+        out = np.zeros(3)
+        gap, used = track_predict(hf, hX, len(hist), target, config.PREDICT_POINTS, config.GATE_MAX_GAP, out)
+        if ref is None:
+            assert used == 0
+            continue
+        np.testing.assert_allclose(out, ref[0], rtol=0, atol=1e-12)
+        assert (gap, used) == (ref[1], ref[2])
+    assert track_predict(np.zeros(4, np.int64), np.zeros((4, 3)), 0, 5, 6, 4, np.zeros(3)) == (0, 0)

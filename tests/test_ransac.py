@@ -239,3 +239,32 @@ def test_degenerate_inputs_give_statuses():
         with pytest.raises(ParameterError) as err:  # a ValueError naming the parameter
             ransac_circle(pts, e, 10, 20, **kwargs)
         assert err.value.param == next(iter(kwargs)) and isinstance(err.value, ValueError)
+
+
+def test_many_frames_per_call_equal_each_frames_pair():
+    """ransac_frames_prepared: frame s (images 2s, 2s+1) with seed seeds[s] gives exactly
+    ransac_pair's result for that frame alone, and its trial scores."""
+    from throwcli.stages.ransac import ransac_frames_prepared
+    from throwcli.stages.rng import seed_to_u64
+
+    imgs = [_noisy(10 + k, r=22.0 + k) for k in range(6)]
+    n = max(len(p) for _, p, _, _ in imgs)
+    pts = np.zeros((6, n, 2), np.int32)
+    for k, (_, p, _, _) in enumerate(imgs):
+        pts[k, : len(p)] = p
+    npts = np.array([len(p) for _, p, _, _ in imgs], np.int64)
+    lo = np.array([14.0, 15.0, 16.0, 17.0, 18.0, 40.0])  # the last window misses the ball
+    hi = lo + 14.0
+    seeds = [3, 17, 2**40 + 5]
+    out = np.zeros((6, 5))
+    ws = RansacWorkspace(imgs[0][0].shape, 256, 6)
+    ransac_frames_prepared(pts, npts, imgs[0][0].shape, lo, hi, 256, np.array([seed_to_u64(s) for s in seeds]),
+                           1.0, "pythagoras", True, out, ws)
+    edges = np.stack([e for e, _, _, _ in imgs])
+    for s, seed in enumerate(seeds):
+        i = slice(2 * s, 2 * s + 2)
+        one = RansacWorkspace(imgs[0][0].shape, 256, 2)
+        ref = ransac_pair(pts[i], npts[i], edges[i], lo[i], hi[i], trials=256, seed=seed, workspace=one)
+        np.testing.assert_array_equal(out[i], ref)
+        np.testing.assert_array_equal(ws.scores[2 * s * 256: (2 * s + 2) * 256], one.scores[:512])
+    assert len({tuple(out[k, :3]) for k in range(6)}) == 6

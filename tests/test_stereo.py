@@ -179,3 +179,88 @@ def test_degenerate_input_gives_nan_not_an_exception(rig):
     pole = Camera(rig.left.K, np.array([0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0]))  # 1 + k4 r^2 = 0 at r = 1
     assert np.isnan(pole.project(np.array([[1.0, 0.0, 1.0]]))).all()
     pole.undistort(np.array([[2424.0, 400.0]]))  # the inverse's pole: no exception
+
+
+# --- the stereo check kernel (verdict codes, the candidates' best pair) -----------------------
+
+
+def _reference_verdict(calib, uvl, uvr, rl, rr, ball, limits, pred):
+    """The stereo check's rules in plain numpy on OpenCV's triangulation (no sphere bias):
+    -1 no position, 2 residual or a radius off, 1 too far from the track, 0 consistent."""
+    nl = cv2.undistortPoints(np.array([[uvl]], float), calib.left.K, calib.left.D, None, None, None, CRIT).reshape(2)
+    nr = cv2.undistortPoints(np.array([[uvr]], float), calib.right.K, calib.right.D, None, None, None, CRIT).reshape(2)
+    Xh = cv2.triangulatePoints(calib.P_left, calib.P_right, nl.reshape(2, 1), nr.reshape(2, 1)).ravel()
+    X = Xh[:3] / Xh[3]
+    if not np.all(np.isfinite(X)) or X[2] <= ball:
+        return -1, X
+    Xr = calib.R @ X + calib.T
+    pl = cv2.projectPoints(X.reshape(1, 3), np.zeros(3), np.zeros(3), calib.left.K, calib.left.D)[0].ravel()
+    pr = cv2.projectPoints(Xr.reshape(1, 3), np.zeros(3), np.zeros(3), calib.right.K, calib.right.D)[0].ravel()
+    res = np.sqrt(0.5 * (np.sum((pl - uvl) ** 2) + np.sum((pr - uvr) ** 2)))
+    if res > limits[0]:
+        return 2, X
+    for Z, K, r in ((X[2], calib.left.K, rl), (Xr[2], calib.right.K, rr)):
+        r_exp = 0.5 * (K[0, 0] + K[1, 1]) * ball / Z
+        if Z <= ball or abs(r - r_exp) > limits[1] * r_exp + limits[2]:
+            return 2, X
+    if pred[4] and np.linalg.norm(X - pred[:3]) > limits[3] * pred[3]:
+        return 1, X
+    return 0, X
+
+
+def test_stereo_check_kernel_verdicts_equal_the_rules(rig):
+    from throwcli.stages.stereo import CHECK_OUT, check_limits, method_code
+
+    rng = np.random.default_rng(5)
+    Xw, Xl, uvl, uvr = _random_points(rig, 60, 21, noise=0.0)
+    ball = 0.0335
+    limits = check_limits(1.0, 0.15, 1.0, 0.015)
+    one = StereoRig(rig)
+    out = np.empty(CHECK_OUT)
+    seen = set()
+    for i in range(len(Xl)):
+        f = 0.5 * (rig.left.K[0, 0] + rig.left.K[1, 1])
+        rl = f * ball / Xl[i, 2]
+        rr = f * ball / rig.left_to_right(Xl[i])[0, 2]
+        kind = i % 5
+        dl = uvl[i] + (rng.normal(0, 0.2, 2) if kind != 1 else np.array([0.0, 6.0]))  # 1: residual off
+        rl_m = rl * (1.0 + (0.5 if kind == 2 else rng.normal(0, 0.02)))  # 2: radius off
+        pred = np.zeros(5)
+        if kind in (3, 4):  # a track 0.2 m (3) or 5 mm (4) away, one frame ago
+            pred[:3] = Xl[i] + (np.array([0.2, 0.0, 0.0]) if kind == 3 else np.array([0.0, 0.005, 0.0]))
+            pred[3], pred[4] = 1.0, 1.0
+        code = one.check_pair(dl[0], dl[1], rl_m, uvr[i, 0], uvr[i, 1], rr, method_code("dlt"), 0.0, ball, limits, pred, out)
+        want, X = _reference_verdict(rig, dl, uvr[i], rl_m, rr, ball, limits, pred)
+        assert code == want, (i, kind, code, want)
+        np.testing.assert_allclose(out[:3], X, rtol=1e-6)
+        assert np.all(np.isnan(out[7:]))
+        seen.add(code)
+    assert seen == {0, 1, 2}
+    # behind the camera: no position
+    assert one.check_pair(uvl[0, 0], uvl[0, 1], 20.0, uvr[0, 0], uvr[0, 1], 20.0, 0, 0.0, 50.0, limits, np.zeros(5), out) == -1
+
+
+def test_best_pair_is_the_cheapest_consistent_pair(rig):
+    from throwcli.stages.stereo import CHECK_OUT, check_limits, method_code
+
+    _, Xl, uvl, uvr = _random_points(rig, 3, 8, noise=0.0)
+    ball = 0.0335
+    f = rig.left.K[0, 0]
+    limits = check_limits(1.0, 0.15, 1.0, 0.015)
+    # candidates: the true pairs of three balls, each image's rows shuffled, plus a decoy
+    ca = np.array([[*uvl[i], f * ball / Xl[i, 2], 10.0 + 3 * i] for i in (2, 0, 1)] + [[100.0, 100.0, 15.0, 90.0]])
+    cb = np.array([[*uvr[i], f * ball / rig.left_to_right(Xl[i])[0, 2], 20.0 - i] for i in (1, 2, 0)])
+    out = np.empty(CHECK_OUT)
+    i, j = StereoRig(rig).best_pair(ca, cb, method_code("dlt"), ball, ball, limits, np.zeros(5), 0.02, out)
+    costs = {}
+    for a in range(len(ca)):
+        for b in range(len(cb)):
+            code, _ = _reference_verdict(rig, ca[a, :2], cb[b, :2], ca[a, 2], cb[b, 2], ball, limits, np.zeros(5))
+            if code == 0:
+                costs[(a, b)] = (a, b)
+    assert (i, j) in costs and len(costs) == 3
+    # ball k's pair wins where its two scores are the largest: ball 2 (rows 0 and 1)
+    assert (i, j) == (0, 1)
+    assert out[6] < 0.05 and np.all(np.isfinite(out[:7]))
+    no = StereoRig(rig).best_pair(ca[3:], cb, 0, ball, ball, limits, np.zeros(5), 0.02, out)
+    assert no == (-1, -1)

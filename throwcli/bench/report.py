@@ -543,10 +543,16 @@ def build_report(dirs, out: Path, figures: Path | None = None, *, base: Path | N
         parts.append(f"\nThesis: the largest average of {THESIS['total_avg_ms']} ms allows {THESIS['fps_from_avg']} fps by eq. 2.4.1; "
                      "110 fps needs a small buffer for the rare frames over 10 ms.\n")
         if b.throughput is not None and len(b.throughput):
-            r = b.throughput.iloc[0]
+            t = b.throughput
             parts.append("\n### Throughput\n")
-            parts.append(_table(["workers", "frames", "wall s", "frames / s", "latency mode frames / s (1000 / mean)"],
-                                [[int(r.workers), int(r.frames), _f(r.wall_s, 2), _f(r.fps, 0), _f(r.latency_mode_fps, 0)]]))
+            parts.append("`pool`: one worker process per core, one Numba thread each (detection and prediction with a "
+                         "database); `lockstep`: the throughput mode, many passes over the flight side by side in one "
+                         "process, frame k of every pass in one kernel call per stage (detection only), images in "
+                         "memory; `lockstep_decode`: the same, every frame read and decoded from disk. "
+                         "`workers`: processes (pool) or Numba threads (lockstep).\n\n")
+            parts.append(_table(["mode", "workers", "frames", "wall s", "frames / s", "latency mode frames / s (1000 / mean)"],
+                                [[r.get("mode", "pool"), int(r.workers), int(r.frames), _f(r.wall_s, 2), _f(r.fps, 0),
+                                  _f(r.latency_mode_fps, 0)] for _, r in t.iterrows()]))
         parts.append("\n### Sweeps\n")
         parts.append(_sweep_tables(b))
         figs = _copy_figures(b, fig_dir, out.parent, plot=plot)

@@ -39,7 +39,7 @@ from throwcli.bench.sweeps import (
     sweep_variants,
     sweep_worst_case,
 )
-from throwcli.bench.throughput import Throughput, detect_wall, throughput
+from throwcli.bench.throughput import Throughput, detect_wall, lockstep_throughput, throughput
 from throwcli import config
 from throwcli.config import DetectParams, PredictParams
 from throwcli.detect.flight import resolve_params
@@ -170,6 +170,8 @@ class BenchOutcome:
     cli: pd.DataFrame | None
     meta: dict
     written: list[Path]
+    #: throughput.csv's rows (``pool``, ``lockstep``, ``lockstep_decode``), None without --throughput
+    throughput_modes: pd.DataFrame | None = None
 
     @property
     def primary(self) -> str:
@@ -288,17 +290,23 @@ def _measure(request: BenchRequest, ffs: list[FlightFrames], database, flight_fp
         sw = pd.concat(frames, ignore_index=True)
         written += [write_csv(sw, out_dir / "sweeps.csv"), write_csv(sweep_summary(sw), out_dir / "sweep_summary.csv")]
 
-    tp = None
+    tp = tdf = None
     if request.throughput:
         n_workers = int(os.cpu_count() or 1) if request.workers is None else int(request.workers)
         reps = request.replays if request.replays is not None else 2 * n_workers
         with progress("throughput"):
             tp = throughput([ff.flight.path for ff in ffs], pp, request.db, n_workers, reps)
+            modes = [("pool", tp)]
+            if pp.detector == "ransac":
+                # the throughput mode: many passes per kernel call, detection only
+                modes += [("lockstep", lockstep_throughput(ffs, pp, reps)),
+                          ("lockstep_decode", lockstep_throughput(ffs, pp, reps, decode=True))]
         lat = timings[(timings.backend == primary) & (timings.stage == "total")].ms
         tdf = pd.DataFrame([{
-            "workers": tp.workers, "flights": tp.flights, "replays": tp.replays, "frames": tp.frames,
-            "wall_s": tp.wall_s, "fps": tp.fps, "latency_mode_fps": 1000.0 / float(lat.mean()),
-        }])
+            "mode": mode, "workers": t.workers, "flights": t.flights, "replays": t.replays, "frames": t.frames,
+            "wall_s": t.wall_s, "fps": t.fps, "latency_mode_fps": 1000.0 / float(lat.mean()),
+            "predict": mode == "pool" and request.db is not None,
+        } for mode, t in modes])
         written.append(write_csv(tdf, out_dir / "throughput.csv"))
 
     cdf = None
@@ -308,4 +316,5 @@ def _measure(request: BenchRequest, ffs: list[FlightFrames], database, flight_fp
         written.append(write_csv(cdf, out_dir / "cli.csv"))
 
     written.append(write_json(meta, out_dir / "machine.json"))
-    return BenchOutcome(out_dir, ffs, result, summary, ratio, replays_df, rates, sw, tp, cdf, meta, written)
+    return BenchOutcome(out_dir, ffs, result, summary, ratio, replays_df, rates, sw, tp, cdf, meta, written,
+                        tdf)

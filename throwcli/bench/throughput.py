@@ -1,9 +1,13 @@
-"""Whole-run measurements: frames per second over a process pool (``throughput.csv``) and the
-wall time of a fresh ``throwcli detect`` (``cli.csv``).
+"""Whole-run measurements: frames per second (``throughput.csv``) and the wall time of a fresh
+``throwcli detect`` (``cli.csv``).
 
-Latency mode (:mod:`throwcli.bench.harness`) times one frame at a time; here frames of one or
-many flights are spread over all cores, one worker process per core, each with one Numba
-thread, its own flights, detectors and buffers.
+Latency mode (:mod:`throwcli.bench.harness`) times one frame at a time. Throughput is measured
+two ways: ``pool`` spreads the frames of one or many flights over all cores, one worker
+process per core, each with one Numba thread, its own flights, detectors and buffers
+(:func:`throughput`); ``lockstep`` runs many passes over the flights side by side in one
+process, frame ``k`` of every pass in one kernel call per stage over Numba's threads
+(:func:`lockstep_throughput`, :mod:`throwcli.detect.lockstep`), with the images in memory
+and, as ``lockstep_decode``, read and decoded from disk for every frame.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import pandas as pd
 
 from throwcli.bench.harness import Runner, load_frames
 from throwcli.config import DetectParams, PredictParams
+from throwcli.detect.flight import resolve_params
 from throwcli.errors import ParameterError
 from throwcli.io.database import load_database
 
@@ -127,6 +132,59 @@ def throughput(paths, params: DetectParams, db_path=None, workers: int | None = 
         frames = sum(pool.map(_worker_task, tasks, chunksize=1))
         wall = time.perf_counter() - t0
     return Throughput(workers, len(paths), int(replays), int(frames), wall)
+
+
+def lockstep_throughput(flights, params: DetectParams, passes: int, decode: bool = False, warm: bool = True) -> Throughput:
+    """Detection frames per second of wall time in the throughput mode (one process).
+
+    ``passes`` streams per flight (each a detector with its own track) are detected side by
+    side, frame ``k`` of all streams of a flight per kernel call
+    (:func:`throwcli.detect.lockstep.detect_lockstep`), over Numba's threads; no prediction.
+
+    Parameters
+    ----------
+    flights : list of FlightFrames
+        The flights with their frames in memory (:func:`~throwcli.bench.harness.load_frames`).
+    params : DetectParams
+        Detection parameters (resolved per flight; the cpu backend's RANSAC).
+    passes : int
+        Streams per flight.
+    decode : bool
+        Read and decode every frame's images from disk when it is detected (the figure with
+        image decoding); else from memory.
+    warm : bool
+        Run every stream once, untimed, first (JIT compilation, buffers).
+
+    Returns
+    -------
+    Throughput
+        ``workers`` is Numba's thread count, ``replays`` the passes.
+    """
+    import numba
+
+    from throwcli.detect.frame import FrameDetector
+    from throwcli.detect.lockstep import Stream, detect_lockstep
+
+    if int(passes) < 1:
+        raise ParameterError("replays", f"must be at least 1; got {passes}")
+
+    def images(ff, k):
+        return ff.flight.load_pair(ff.frames[k]) if decode else ff.images[k]
+
+    streams = []
+    for ff in flights:
+        p = resolve_params(ff.flight, params)
+        p.backend = "cpu"
+        for _ in range(int(passes)):
+            streams.append(Stream(FrameDetector(ff.flight, p, "cpu"), ff.frames, lambda k, ff=ff: images(ff, k)))
+    if warm:
+        detect_lockstep(streams)
+        for st in streams:
+            st.detector.reset()
+    t0 = time.perf_counter()
+    frames = detect_lockstep(streams)
+    wall = time.perf_counter() - t0
+    return Throughput(numba.get_num_threads(), len(flights), int(passes), int(frames), wall)
 
 
 def detect_wall(flight_path, runs: int) -> pd.DataFrame:

@@ -178,6 +178,9 @@ def _print_summary(o) -> None:
     if o.throughput is not None:
         tp = o.throughput
         console.print(f"throughput: {tp.fps:.0f} frames/s with {tp.workers} worker(s) ({tp.frames} frames in {tp.wall_s:.2f} s)", highlight=False, soft_wrap=True)
+    if o.throughput_modes is not None:
+        for _, r in o.throughput_modes.iloc[1:].iterrows():
+            console.print(f"throughput ({r['mode']}): {r.fps:.0f} frames/s with {int(r.workers)} Numba thread(s), detection only", highlight=False, soft_wrap=True)
     if o.cli is not None:
         cdf = o.cli
         console.print(f"throwcli detect: {cdf.wall_s.iloc[1:].median():.2f} s wall (median of {len(cdf) - 1} warm runs, first run {cdf.wall_s.iloc[0]:.2f} s)", highlight=False, soft_wrap=True)

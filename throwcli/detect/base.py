@@ -16,7 +16,7 @@ import numpy as np
 
 from throwcli.camera import StereoCalibration
 from throwcli.config import DetectParams
-from throwcli.stages.stereo import StereoPoint, StereoRig
+from throwcli.stages.stereo import StereoPoint, StereoRig, method_code, verdict_code
 
 
 @dataclass(frozen=True)
@@ -76,7 +76,10 @@ class FrameImpl:
     ``circles(frame, left, right, offl, offr, th, windows, gates, timings)`` finds one circle
     per image and returns ``(fits, used_thresholds)``; ``candidates(frame, kmax)`` offers
     alternative circles per image (None: not offered); ``triangulate`` turns one pair of
-    full-frame centres into a :class:`~throwcli.stages.stereo.StereoPoint`; ``last_edges``
+    full-frame centres into a :class:`~throwcli.stages.stereo.StereoPoint`; ``check_pair``
+    triangulates and judges one pair of circles into a stereo check row and ``best_pair`` picks
+    the most consistent of two images' candidates (both in one kernel call here, on top of
+    ``triangulate`` for a backend that triangulates its own way); ``last_edges``
     copies the last frame's edge maps (for plots); ``edge_maps`` gives them without a copy
     where the backend can (for the edge support).
     """
@@ -92,6 +95,8 @@ class FrameImpl:
         self.rmaxs = np.zeros(2)
         # the kernel's output buffer, reused every call; StereoPoint copies out of it
         self.tri_out = np.empty(7)
+        self.method_id = method_code(setup.method)
+        self.bias_radius = float(setup.ball_radius) if setup.sphere_bias else 0.0
 
     def candidates(self, frame: int, kmax: int):
         """Alternative circles per image for stereo-consistent acquisition (None: not offered)."""
@@ -129,3 +134,34 @@ class FrameImpl:
         """Triangulate one pair of distorted full-frame pixels with the flight's rig."""
         s = self.setup
         return s.rig.triangulate_one(ul, vl, ur, vr, s.method, s.ball_radius if s.sphere_bias else 0.0, scratch=self.tri_out)
+
+    def check_pair(self, ul: float, vl: float, rl: float, ur: float, vr: float, rr: float,
+                   limits: np.ndarray, pred: np.ndarray, out: np.ndarray) -> int:
+        """Triangulate one pair of circles (distorted full-frame centres and radii, px) and
+        judge it: the stereo check row in ``out`` and its verdict code
+        (:func:`throwcli.stages.stereo.stereo_check_kernel`; ``limits`` from
+        :func:`~throwcli.stages.stereo.check_limits`, ``pred`` the track's ``X, Y, Z, gap, use``)."""
+        s = self.setup
+        return s.rig.check_pair(ul, vl, rl, ur, vr, rr, self.method_id, self.bias_radius, s.ball_radius,
+                                limits, pred, out)
+
+    def best_pair(self, cands_left: np.ndarray, cands_right: np.ndarray, limits: np.ndarray, pred: np.ndarray,
+                  support_weight: float, out: np.ndarray) -> tuple[int, int]:
+        """The most consistent pair of candidate circles (rows ``x, y, r, score``, full-frame
+        px): its rows ``(i, j)`` (``(-1, -1)``: none) and its check row in ``out`` (:func:`throwcli.stages.stereo.best_pair_kernel`)."""
+        s = self.setup
+        return s.rig.best_pair(cands_left, cands_right, self.method_id, self.bias_radius, s.ball_radius,
+                               limits, pred, support_weight, out)
+
+
+def check_pair_with(impl: FrameImpl, ul, vl, rl, ur, vr, rr, limits, pred, out) -> int:
+    """:meth:`FrameImpl.check_pair` for a backend with its own ``triangulate``: its point,
+    then the same verdict kernel as the fused check."""
+    s = impl.setup
+    p = impl.triangulate(ul, vl, ur, vr)
+    out[0:3] = p.X_left
+    out[3:6] = p.X_world if p.X_world is not None else np.nan
+    out[6] = p.residual
+    out[7:] = np.nan
+    rig = s.rig
+    return int(verdict_code(out, out[6], rl, rr, rig.K1, rig.K2, rig.R, rig.T, s.ball_radius, limits, pred))

@@ -14,6 +14,7 @@ import numpy as np
 
 from throwcli import config
 from throwcli.detect.base import FrameImpl, FrameSetup, frame_seed
+from throwcli.errors import ParameterError
 from throwcli.stages.background import ForegroundGate
 
 
@@ -122,3 +123,147 @@ class CpuImpl(FrameImpl):
                         inlier_tol=p.inlier_tol, draw=p.circle_draw, refine=False, out=np.zeros((2, 5)),
                         workspace=self.ransac_ws)
         return ransac_candidates(points, npts, self.rmins, self.rmaxs, seed, self.ransac_ws, p.trials, kmax)
+
+
+class _Scores:
+    """One frame's slice of a many-frame RANSAC workspace (what :func:`ransac_candidates` reads)."""
+
+    def __init__(self, scores):
+        self.scores = scores
+
+
+class FrameSlot(FrameImpl):
+    """Frame ``s`` of a :class:`CpuFrames` call, as the frame's implementation for
+    :meth:`throwcli.detect.frame.FrameDetector.finish`: its edge maps and candidates are
+    that frame's slice of the many-frame buffers; the stereo check is the host one."""
+
+    def __init__(self, setup: FrameSetup, frames: CpuFrames, s: int):
+        super().__init__(setup)
+        self.frames = frames
+        self.s = s
+
+    def edge_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's edge maps (views, valid until the next many-frame call)."""
+        e = self.frames.edges
+        return (e[2 * self.s], e[2 * self.s + 1])
+
+    def last_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the frame's edge maps."""
+        a, b = self.edge_maps()
+        return (a.copy(), b.copy())
+
+    def candidates(self, frame: int, kmax: int):
+        """The frame's distinct candidate circles from its RANSAC trials."""
+        from throwcli.stages.ransac import ransac_candidates
+
+        f = self.frames
+        i = slice(2 * self.s, 2 * self.s + 2)
+        t = f.trials
+        return ransac_candidates(f.points[i], f.n_points[i], f.rmins[i], f.rmaxs[i], frame_seed(f.params.seed, frame),
+                                 _Scores(f.ransac_ws.scores[2 * self.s * t: (2 * self.s + 2) * t]), t, kmax)
+
+
+class CpuFrames:
+    """The circles of up to ``n_frames`` stereo frames of one flight (one set-up) per kernel
+    call of each stage (the throughput mode): background subtraction or gating, Canny and
+    RANSAC over all ``2 n`` images in one pass each, parallel over the images.
+
+    Each frame's circles, thresholds, edge maps and candidates are exactly those
+    :class:`CpuImpl` finds for it alone (the kernels treat every image on its own: images
+    ``2 s`` and ``2 s + 1`` are frame ``s``'s left and right).
+
+    Parameters
+    ----------
+    setup : FrameSetup
+        The flight's (every frame of a call must be detected with it); RANSAC only.
+    n_frames : int
+        Most frames per call.
+    """
+
+    def __init__(self, setup: FrameSetup, n_frames: int):
+        from throwcli.stages.canny import CannyWorkspace
+        from throwcli.stages.ransac import RansacWorkspace
+
+        if setup.params.detector != "ransac":
+            raise ParameterError("detector", f"the many-frame path runs RANSAC only; got '{setup.params.detector}'")
+        self.setup = setup
+        self.params = p = setup.params
+        self.n = n = int(n_frames)
+        if n < 1:
+            raise ParameterError("n_frames", f"must be at least 1; got {n_frames}")
+        h, w = self.shape = tuple(setup.shape)
+        m = 2 * n
+        self.stack = np.zeros((m, h, w), np.uint8)
+        self.masks = np.zeros((m, h, w), np.uint8)
+        self.offsets = np.zeros((m, 2), np.int64)
+        self.lows = np.zeros(m)
+        self.highs = np.zeros(m)
+        self.rmins = np.zeros(m)
+        self.rmaxs = np.zeros(m)
+        self.annulus = np.zeros((m, 4))
+        self.seeds = np.zeros(n, np.uint64)
+        self.fit_out = np.zeros((m, 5))
+        self.trials = int(p.trials)
+        self.gate_auto = config.gate_auto_params()
+        self.ws = CannyWorkspace(h, w, m)
+        self.ransac_ws = RansacWorkspace((h, w), trials=self.trials, images=m)
+        self.slots = [FrameSlot(setup, self, s) for s in range(n)]
+        self.edges = self.points = self.n_points = None
+
+    def circles(self, jobs, auto: bool):
+        """One circle per image of each frame.
+
+        Parameters
+        ----------
+        jobs : list of (frame, left, right, offl, offr, th, windows, gates)
+            At most ``n_frames``, the arguments of :meth:`CpuImpl.circles`.
+        auto : bool
+            Whether every job's thresholds are automatic (``th`` None); fixed otherwise.
+
+        Returns
+        -------
+        list of (fits, used thresholds)
+            Per job, as :meth:`CpuImpl.circles` returns them.
+        """
+        from throwcli.stages.canny import edges_frames
+        from throwcli.stages.ransac import fits_from_out, ransac_frames_prepared
+        from throwcli.stages.rng import seed_to_u64
+
+        k = len(jobs)
+        m = 2 * k
+        p = self.params
+        ann = False
+        for s, (frame, left, right, offl, offr, th, windows, gates) in enumerate(jobs):
+            self.stack[2 * s] = left
+            self.stack[2 * s + 1] = right
+            self.offsets[2 * s] = offl
+            self.offsets[2 * s + 1] = offr
+            if not auto:
+                self.lows[2 * s: 2 * s + 2] = th[0]
+                self.highs[2 * s: 2 * s + 2] = th[1]
+            self.rmins[2 * s], self.rmaxs[2 * s] = windows[0]
+            self.rmins[2 * s + 1], self.rmaxs[2 * s + 1] = windows[1]
+            if gates is None:
+                self.annulus[2 * s: 2 * s + 2] = 0.0
+            else:
+                self.annulus[2 * s: 2 * s + 2] = gates
+                ann = True
+            self.seeds[s] = seed_to_u64(frame_seed(p.seed, frame))
+        bgs = self.setup.backgrounds
+        mode = p.background_mode
+        gate = bgs is not None and mode in ("gate", "subtract-gate")
+        edges, points, npts = edges_frames(
+            self.stack[:m], None if mode == "gate" else bgs, self.offsets[:m], self.lows[:m], self.highs[:m], auto,
+            self.ws, auto_params=self.gate_auto if mode == "gate" and bgs is not None else None,
+            gate=(bgs, config.GATE_TAU, config.GATE_BAND_PX, self.masks) if gate else None,
+            annulus=self.annulus[:m] if ann else None,
+        )
+        self.edges, self.points, self.n_points = edges, points, npts
+        out = self.fit_out[:m]
+        ransac_frames_prepared(points, npts, self.shape, self.rmins[:m], self.rmaxs[:m], p.trials, self.seeds[:k],
+                               p.inlier_tol, p.circle_draw, p.refine, out, self.ransac_ws)
+        fits = fits_from_out(out)
+        used = self.ws.used
+        return [((fits[2 * s], fits[2 * s + 1]),
+                 ((float(used[2 * s, 0]), float(used[2 * s, 1])), (float(used[2 * s + 1, 0]), float(used[2 * s + 1, 1]))))
+                for s in range(k)]

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from throwcli.detect.base import FrameImpl, FrameSetup
+from throwcli.detect.base import FrameImpl, FrameSetup, check_pair_with
 from throwcli.stages.stereo import StereoPoint
 
 
@@ -66,6 +66,10 @@ class OpencvImpl(FrameImpl):
             X_world=None if tr.X_world is None else np.array(tr.X_world[0], dtype=np.float64),
             residual=float(tr.residual[0]),
         )
+
+    def check_pair(self, ul, vl, rl, ur, vr, rr, limits, pred, out) -> int:
+        """The stereo check on this backend's own triangulation (:func:`~throwcli.detect.base.check_pair_with`)."""
+        return check_pair_with(self, ul, vl, rl, ur, vr, rr, limits, pred, out)
 
     def edge_maps(self) -> tuple[np.ndarray, np.ndarray]:
         """The last frame's edge maps (valid until the next frame)."""

@@ -18,8 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from throwcli import config
-from throwcli.camera import project_point
-from throwcli.stages.stereo import sphere_outline_centre
+from throwcli.stages.stereo import quality_geometry
 from throwcli.stages.support import edge_support
 
 #: The quality columns of tracks.csv, after the contract's (in this order).
@@ -103,20 +102,11 @@ def geometry(calib, X_left: np.ndarray, uv, radii, ball_radius: float, sphere_bi
     ((res_left, res_right), (ratio_left, ratio_right), (expected_left, expected_right))
         Residuals px, radius ratios, expected radii px (NaN behind a camera).
     """
+    out = np.empty(6)
+    L, Rc = calib.left, calib.right
     Xr = calib.left_to_right(X_left)[0]
-    res, ratio, expected = [], [], []
-    for Xc, cam, (u, v), r in ((X_left, calib.left, uv[0], radii[0]), (Xr, calib.right, uv[1], radii[1])):
-        if not Xc[2] > ball_radius:
-            res.append(math.nan)
-            ratio.append(math.nan)
-            expected.append(math.nan)
-            continue
-        if sphere_bias:
-            pu, pv = sphere_outline_centre(cam, Xc, ball_radius)
-        else:
-            pu, pv = project_point(Xc[0], Xc[1], Xc[2], cam.K, cam.dist14, cam.tilt)
-        res.append(float(math.hypot(u - pu, v - pv)))
-        r_exp = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * ball_radius / Xc[2]
-        expected.append(float(r_exp))
-        ratio.append(float(r / r_exp))
-    return (res[0], res[1]), (ratio[0], ratio[1]), (expected[0], expected[1])
+    quality_geometry(float(X_left[0]), float(X_left[1]), float(X_left[2]), float(Xr[0]), float(Xr[1]), float(Xr[2]),
+                     float(uv[0][0]), float(uv[0][1]), float(uv[1][0]), float(uv[1][1]), float(radii[0]),
+                     float(radii[1]), L.K, L.dist14, L.tilt, Rc.K, Rc.dist14, Rc.tilt, float(ball_radius),
+                     bool(sphere_bias), out)
+    return ((float(out[0]), float(out[1])), (float(out[2]), float(out[3])), (float(out[4]), float(out[5])))

@@ -128,7 +128,7 @@ def band_task(t, nb, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf,
     h, w = subs.shape[1], subs.shape[2]
     r0 = (b * h) // nb
     r1 = ((b + 1) * h) // nb
-    bg = bgl if k == 0 else bgr
+    bg = bgl if k % 2 == 0 else bgr  # images alternate left, right (pairs of stereo frames)
     lo2 = sq_threshold(lows[k])
     hi2 = sq_threshold(highs[k])
     strong[t] = band(subs[k], bg, offsets[k, 0], offsets[k, 1], use_bg, r0, r1,
@@ -144,7 +144,7 @@ def post_gates(k, gate_on, gsubs, gbgl, gbgr, goffs, tau9, gband, gmasks, ann_on
     them: the background-change boundary (:func:`~throwcli.stages.background.gate_points`),
     then the predicted annulus (:func:`~throwcli.stages.roi.annulus_filter`)."""
     if gate_on:
-        bg = gbgl if k == 0 else gbgr
+        bg = gbgl if k % 2 == 0 else gbgr
         n = gate_points(gsubs[k], bg, goffs[k, 0], goffs[k, 1], tau9, points[k], n,
                         gmasks[k], edges[k], gband)
     if ann_on and gates[k, 3] > 0.0:

@@ -445,6 +445,75 @@ def edges_pair(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_pa
     return ws.edges[:2], ws.points[:2], ws.n_points[:2]
 
 
+def edges_frames(subs, backgrounds, offsets, lows, highs, auto, workspace, auto_params=None,
+                 gate=None, annulus=None):
+    """:func:`edges_pair` for many stereo frames of one flight in one kernel call (the
+    throughput mode): images ``2 s`` and ``2 s + 1`` are frame ``s``'s left and right.
+
+    Parameters
+    ----------
+    subs : (2 n, h, w) uint8
+    backgrounds : pair of (H, W) uint8 or None
+        The flight's (left, right) backgrounds, subtracted from the even and odd images.
+    offsets : (2 n, 2) int
+        Each subimage's offset in its full frame.
+    lows, highs : (2 n,) float
+    auto : bool
+    workspace : CannyWorkspace
+        For (h, w) with ``n_images >= 2 n``.
+    auto_params
+        As :func:`edges_pair`.
+    gate : ((left, right) backgrounds, tau, band, masks (2 n, h, w) uint8), optional
+        The foreground gate (at ``offsets``), as :func:`edges_pair`'s for every frame.
+    annulus : (2 n, 4) float64, optional
+        Per image as :func:`edges_pair`'s (a row with ``r_out <= 0`` keeps every point).
+
+    Returns
+    -------
+    edges : (2 n, h, w) uint8 view, points : (2 n, h*w, 2) int32 view, n_points : (2 n,) int64 view
+        Image ``k``'s are exactly :func:`edges_pair`'s for its frame.
+
+    Raises
+    ------
+    ParameterError
+        Bad shapes or dtypes, an odd number of images, or offsets that put a subimage
+        outside its background.
+    """
+    subs = check_subimages(subs)
+    m, h, w = subs.shape
+    if m % 2:
+        raise ParameterError("subs", f"must hold stereo pairs (an even number of images); got {m}")
+    ws = check_workspace(workspace, CannyWorkspace, h, w, m)
+    offs = np.ascontiguousarray(offsets, dtype=np.int64)
+    if offs.shape != (m, 2):
+        raise ParameterError("offsets", f"must have shape ({m}, 2); got {offs.shape}")
+    lo_a, hi_a = check_threshold_pairs(lows, highs, m, bool(auto))
+    params = _auto_params_cached(
+        (config.AUTO_PERCENTILE, config.AUTO_HIGH_FACTOR, config.AUTO_LOW_RATIO,
+         config.AUTO_HIGH_FLOOR, config.AUTO_NOISE_FACTOR) if auto_params is None else auto_params)
+    if backgrounds is None:
+        use_bg, bgl, bgr, offs_bg = False, ws._dummy_bg, ws._dummy_bg, ws._zero_offsets
+    else:
+        bgl, bgr = check_background_pair(backgrounds)
+        for k in range(m):
+            check_offsets((h, w), (bgl, bgr)[k % 2].shape, offs[k, 0], offs[k, 1])
+        use_bg, offs_bg = True, offs
+    if gate is not None:
+        gbgs, tau, band, masks = gate
+        gl, gr = check_background_pair(gbgs)
+        for k in range(m):
+            check_offsets((h, w), (gl, gr)[k % 2].shape, offs[k, 0], offs[k, 1])
+        if not (isinstance(masks, np.ndarray) and masks.dtype == np.uint8 and masks.ndim == 3
+                and masks.shape[0] >= m and masks.shape[1:] == (h, w) and masks.flags.c_contiguous):
+            raise ParameterError("gate", f"masks must be a C-contiguous ({m}, {h}, {w}) uint8 array")
+        gate_args = (True, gl, gr, offs, int(round(9 * tau)), int(band), masks)
+    else:
+        gate_args = (False, ws._dummy_bg, ws._dummy_bg, ws._zero_offsets, 0, 0, ws._dummy_masks)
+    ann_args = (True, check_gates(annulus, m)) if annulus is not None else (False, ws._no_gates)
+    _call_run(ws, m, subs, bgl, bgr, offs_bg, use_bg, bool(auto), lo_a, hi_a, params, gate_args + ann_args)
+    return ws.edges[:m], ws.points[:m], ws.n_points[:m]
+
+
 def _post_args(ws, h, w, gate, annulus):
     """Validated kernel arguments of the optional edge gates of :func:`edges_pair`."""
     if gate is not None:

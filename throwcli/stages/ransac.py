@@ -274,18 +274,21 @@ def check_trials(trials) -> int:
     return t
 
 
-def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, streams, out, workspace):
+def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, streams, out, workspace,
+         seeds=None):
     m = points.shape[0]
     trials = check_trials(trials)
     k = inlier_radius(inlier_tol)
     method = draw_code(draw)
     ws = workspace if workspace is not None else RansacWorkspace(shape, trials, m)
     ws.ensure(shape, trials, m)
-    s = seed_to_u64(seed)
     keys = ws.keys[:m]
-    if streams is None:
-        _fill_keys(s, keys)  # streams 0..m-1
+    if seeds is not None:
+        _fill_pair_keys(seeds, keys)  # frame s: its seed's streams 0 and 1
+    elif streams is None:
+        _fill_keys(seed_to_u64(seed), keys)  # streams 0..m-1
     else:
+        s = seed_to_u64(seed)
         keys[:] = [stream_key(s, np.uint64(st)) for st in streams]
     # a stereo pair's 2 x 1,024 trials finish before a parallel region's threads wake up (and
     # a region stalls for milliseconds when other processes hold the cores): serial below
@@ -306,6 +309,13 @@ def _fill_keys(seed, keys):
     """The stream keys of streams ``0 .. len(keys) - 1``."""
     for i in range(keys.shape[0]):
         keys[i] = stream_key(seed, np.uint64(i))
+
+
+@njit(cache=True)
+def _fill_pair_keys(seeds, keys):
+    """Stereo frame ``s``'s stream keys: streams 0 and 1 of ``seeds[s]`` (uint64)."""
+    for i in range(keys.shape[0]):
+        keys[i] = stream_key(seeds[i // 2], np.uint64(i % 2))
 
 
 def fits_from_out(out: np.ndarray) -> list[CircleFit]:
@@ -496,6 +506,17 @@ def ransac_pair_prepared(points, n_points, shape, rmins, rmaxs, trials, seed, in
     exactly :func:`ransac_pair`'s.
     """
     return _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, refine, None, out, workspace)
+
+
+def ransac_frames_prepared(points, n_points, shape, rmins, rmaxs, trials, seeds, inlier_tol, draw, refine, out, workspace):
+    """:func:`ransac_pair_prepared` for many stereo frames in one kernel call (the throughput
+    mode): images ``2 s, 2 s + 1`` are frame ``s``'s, drawn from the streams of
+    ``seeds[s]`` ((n,) uint64, :func:`~throwcli.stages.rng.seed_to_u64` of each frame's
+    seed), so each frame's rows of ``out`` are exactly :func:`ransac_pair`'s with its seed.
+    ``points (2 n, N, 2)``, ``n_points``, ``rmins``, ``rmaxs`` (2 n,) and ``out (2 n, 5)``
+    as :func:`ransac_pair_prepared` takes them."""
+    return _run(points, n_points, shape, rmins, rmaxs, trials, 0, inlier_tol, draw, refine, None, out, workspace,
+                seeds=seeds)
 
 
 # --- candidates for stereo-consistent acquisition (beyond the thesis) -----------------------

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from throwcli.camera import project_point
 from throwcli.errors import ParameterError
 
 
@@ -45,6 +46,82 @@ def _annulus_pair(points, n_points, edges, gates):
     for i in range(points.shape[0]):
         if gates[i, 3] > 0.0:
             n_points[i] = annulus_filter(points[i], n_points[i], edges[i], gates[i, 0], gates[i, 1], gates[i, 2], gates[i, 3])
+
+
+@njit(cache=True)
+def track_predict(hf, hX, n, frame, npoints, max_gap, out):
+    """Where the ball should be at ``frame``: a least-squares line through the track's last
+    good positions (beyond the thesis; gravity bends the path by < 1 mm over a frame, while a
+    quadratic through few far, noisy-depth points extrapolates noise by centimetres).
+
+    ``hf[:n]`` (int64) are the track's frames, ``hX[:n]`` (float64, (., 3)) its positions, in
+    the order they were added (possibly backwards in time: gaps are distances). Of the last
+    ``npoints``, those within ``2 * npoints`` frames of the newest are used. Writes the
+    prediction into ``out[0:3]`` and returns ``(gap, used)``: the frames since the newest
+    position and the positions used; ``used = 0`` (nothing written) without a prediction
+    (no position, the newest farther than ``max_gap`` frames, or fewer than two usable).
+    """
+    if n == 0:
+        return 0, 0
+    s = max(0, n - npoints)
+    last = hf[n - 1]
+    if abs(frame - last) > max_gap:
+        return 0, 0
+    cnt = 0
+    fs = 0.0
+    for i in range(s, n):
+        if abs(last - hf[i]) < 2 * npoints:
+            cnt += 1
+            fs += np.float64(hf[i])
+    if cnt < 2:
+        return 0, 0
+    tm = fs / cnt
+    xm = np.zeros(3)
+    for i in range(s, n):
+        if abs(last - hf[i]) < 2 * npoints:
+            for j in range(3):
+                xm[j] += hX[i, j]
+    for j in range(3):
+        xm[j] /= cnt
+    den = 0.0
+    num = np.zeros(3)
+    for i in range(s, n):
+        if abs(last - hf[i]) < 2 * npoints:
+            dt = np.float64(hf[i]) - tm
+            den += dt * dt
+            for j in range(3):
+                num[j] += dt * (hX[i, j] - xm[j])
+    for j in range(3):
+        out[j] = xm[j] + num[j] / den * (frame - tm)
+    return abs(frame - last), cnt
+
+
+@njit(cache=True)
+def views_kernel(X0, X1, X2, K1, d1, t1, K2, d2, t2, R, T, ball_radius, unc, gap, centre_px, centre_frac,
+                 gap_px, out):
+    """The ball's expected view in the left and right image from its position ``X`` (left
+    camera frame): ``out[c] = u, v, r, g`` (distorted full-frame centre, radius ``f R / Z``,
+    centre uncertainty px). ``g = unc`` when ``unc >= 0``, else
+    ``centre_px + centre_frac * r + gap_px * (gap - 1)``. Returns False (``out`` partly
+    written) when the ball is not in front of a camera."""
+    for c in range(2):
+        if c == 0:
+            a, b, z = X0, X1, X2
+            K, d, tl = K1, d1, t1
+        else:
+            a = R[0, 0] * X0 + R[0, 1] * X1 + R[0, 2] * X2 + T[0]
+            b = R[1, 0] * X0 + R[1, 1] * X1 + R[1, 2] * X2 + T[1]
+            z = R[2, 0] * X0 + R[2, 1] * X1 + R[2, 2] * X2 + T[2]
+            K, d, tl = K2, d2, t2
+        if z <= ball_radius:
+            return False
+        u, v = project_point(a, b, z, K, d, tl)
+        r = 0.5 * (K[0, 0] + K[1, 1]) * ball_radius / z
+        out[c, 0] = u
+        out[c, 1] = v
+        out[c, 2] = r
+        out[c, 3] = unc if unc >= 0.0 else centre_px + centre_frac * r + gap_px * (gap - 1)
+    return True
 
 
 def check_gates(gates, m: int) -> np.ndarray:

@@ -37,7 +37,8 @@ from throwcli.errors import ParameterError
 
 #: Triangulation methods, in the order of the kernels' method codes (0: DLT, 1: midpoint).
 METHODS = TRIANGULATION_METHODS
-_N_OUTLINE = 48
+#: Samples of the sphere's projected outline in the sphere-bias correction (the CUDA twin uses it too).
+N_OUTLINE = 48
 
 
 def method_code(method: str) -> int:
@@ -113,6 +114,73 @@ class StereoRig:
         self.T = calib.T
         self.has_world = calib.T_world_left is not None
         self.W = calib.T_world_left if self.has_world else np.eye(4)
+        # mean focal length per camera (the radius a ball shows at depth Z is f R / Z)
+        self.focal = np.array([0.5 * (self.K1[0, 0] + self.K1[1, 1]), 0.5 * (self.K2[0, 0] + self.K2[1, 1])])
+
+    def check_pair(self, ul, vl, rl, ur, vr, rr, method_id: int, bias_radius: float, ball_radius: float,
+                   limits: np.ndarray, pred: np.ndarray, out: np.ndarray) -> int:
+        """Triangulate one pair of circles and judge it (:func:`stereo_check_kernel`).
+
+        Parameters
+        ----------
+        ul, vl, rl, ur, vr, rr : float
+            Left and right circle: distorted full-frame centre and radius, px.
+        method_id : int
+            :func:`method_code` of the triangulation method.
+        bias_radius : float
+            Ball radius for the sphere-bias correction (0: none).
+        ball_radius : float
+            The ball's radius (the depth and radius tests).
+        limits : (4,) float64
+            See :func:`check_limits`.
+        pred : (5,) float64
+            The track's prediction ``X, Y, Z, gap, use`` (``use`` 0: no track test).
+        out : (13,) float64
+            See :data:`CHECK_OUT`.
+
+        Returns
+        -------
+        int
+            A verdict code (:data:`CHECK_NONE`, :data:`CHECK_CONSISTENT`, ...).
+        """
+        return int(stereo_check_kernel(
+            ul, vl, rl, ur, vr, rr, self.K1, self.d1, self.t1, self.ti1, self.K2, self.d2, self.t2, self.ti2,
+            self.R, self.T, self.W, method_id, bias_radius, ball_radius, limits, pred, out,
+        ))
+
+    def quality_into(self, ul, vl, rl, ur, vr, rr, ball_radius: float, sphere_bias: bool, out: np.ndarray) -> None:
+        """The quality geometry (:func:`quality_geometry`) of the check row ``out`` (its
+        position ``out[0:3]``) into ``out[7:13]``: measured centres and radii, full-frame px."""
+        X = out[0:3]
+        Xr = self.calib.left_to_right(X)[0]
+        quality_geometry(float(X[0]), float(X[1]), float(X[2]), float(Xr[0]), float(Xr[1]), float(Xr[2]),
+                         ul, vl, ur, vr, rl, rr, self.K1, self.d1, self.t1, self.K2, self.d2, self.t2,
+                         float(ball_radius), bool(sphere_bias), out[7:])
+
+    def best_pair(self, cands_left: np.ndarray, cands_right: np.ndarray, method_id: int, bias_radius: float,
+                  ball_radius: float, limits: np.ndarray, pred: np.ndarray, support_weight: float,
+                  out: np.ndarray) -> tuple[int, int]:
+        """The most consistent pair among two images' candidate circles (:func:`best_pair_kernel`).
+
+        Parameters
+        ----------
+        cands_left, cands_right : (k, 4) float64
+            Candidate circles ``x, y, r, score`` in distorted full-frame px.
+        support_weight : float
+            A pair's cost is its residual minus this times the two scores.
+        method_id, bias_radius, ball_radius, limits, pred, out
+            As :meth:`check_pair` (the best pair's row).
+
+        Returns
+        -------
+        (i, j)
+            The best pair's rows, ``(-1, -1)`` when no pair is consistent.
+        """
+        best = best_pair_kernel(
+            cands_left, cands_right, self.K1, self.d1, self.t1, self.ti1, self.K2, self.d2, self.t2, self.ti2,
+            self.R, self.T, self.W, method_id, bias_radius, ball_radius, limits, pred, support_weight, out,
+        )
+        return int(best[0]), int(best[1])
 
     def triangulate_one(
         self, ul: float, vl: float, ur: float, vr: float, method: str = "dlt", ball_radius: float = 0.0,
@@ -143,6 +211,29 @@ class StereoRig:
         return StereoPoint(
             X_left=out[0:3].copy(), X_world=out[3:6].copy() if self.has_world else None, residual=float(out[6]),
         )
+
+
+#: Verdict codes of :func:`stereo_check_kernel`: no position (a ray that did not meet in front
+#: of the camera), then those of :class:`throwcli.detect.frame.Verdict`.
+CHECK_NONE, CHECK_CONSISTENT, CHECK_OFF_TRACK, CHECK_INCONSISTENT = -1, 0, 1, 2
+#: Size of the stereo check's output row: ``X_left (3), X_world (3), residual``, then per
+#: camera (left, right) the reprojection residual px, the radius ratio and the expected radius.
+CHECK_OUT = 13
+
+
+def check_limits(max_residual: float, radius_tol: float, radius_pad: float, max_jump: float) -> np.ndarray:
+    """The stereo check's limits as the kernels' (4,) array.
+
+    Parameters
+    ----------
+    max_residual : float
+        Largest RMS reprojection residual of a consistent pair, px.
+    radius_tol, radius_pad : float
+        A radius ``r`` agrees with ``f R / Z`` when ``|r - f R / Z| <= radius_tol f R / Z + radius_pad``.
+    max_jump : float
+        Largest distance from the track's prediction per frame of gap (calibration units).
+    """
+    return np.array([max_residual, radius_tol, radius_pad, max_jump], dtype=np.float64)
 
 
 def triangulate(
@@ -287,10 +378,10 @@ def _outline_centre(X0, X1, X2, radius, K, d, tilt, out):
     e22 = c0 * e11 - c1 * e10
     sa = radius / dist
     ca = np.sqrt(1.0 - sa * sa)
-    us = np.empty(_N_OUTLINE)
-    vs = np.empty(_N_OUTLINE)
-    for k in range(_N_OUTLINE):
-        phi = 2.0 * np.pi * k / _N_OUTLINE
+    us = np.empty(N_OUTLINE)
+    vs = np.empty(N_OUTLINE)
+    for k in range(N_OUTLINE):
+        phi = 2.0 * np.pi * k / N_OUTLINE
         cp, sp = np.cos(phi), np.sin(phi)
         r0 = ca * c0 + sa * (cp * e10 + sp * e20)
         r1 = ca * c1 + sa * (cp * e11 + sp * e21)
@@ -300,9 +391,9 @@ def _outline_centre(X0, X1, X2, radius, K, d, tilt, out):
     # length: a detector's edge pixels are spread evenly along the outline, not in phi.
     S = np.zeros((3, 3))
     b = np.zeros(3)
-    for k in range(_N_OUTLINE):
-        kp = (k + 1) % _N_OUTLINE
-        km = (k - 1) % _N_OUTLINE
+    for k in range(N_OUTLINE):
+        kp = (k + 1) % N_OUTLINE
+        km = (k - 1) % N_OUTLINE
         w = 0.5 * np.sqrt((us[kp] - us[km]) ** 2 + (vs[kp] - vs[km]) ** 2)
         u = us[k]
         v = vs[k]
@@ -386,3 +477,127 @@ def _triangulate_many(uvl, uvr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, W, metho
             uvl[i, 0], uvl[i, 1], uvr[i, 0], uvr[i, 1], K1, d1, t1, ti1, K2, d2, t2, ti2,
             R, T, W, method, ball_radius, out[i],
         )
+
+
+# --- the stereo check (beyond the thesis: the detector's verdict on a pair) ---------------
+
+
+@njit(cache=True)
+def _to_right(X0, X1, X2, R, T):
+    return (R[0, 0] * X0 + R[0, 1] * X1 + R[0, 2] * X2 + T[0],
+            R[1, 0] * X0 + R[1, 1] * X1 + R[1, 2] * X2 + T[1],
+            R[2, 0] * X0 + R[2, 1] * X1 + R[2, 2] * X2 + T[2])
+
+
+@njit(cache=True)
+def verdict_code(X, residual, rl, rr, K1, K2, R, T, ball_radius, limits, pred):
+    """The stereo check of a triangulated pair (thesis 3.8 + the track): CHECK_NONE when the
+    position is not finite or not in front of the left camera; CHECK_INCONSISTENT when the
+    residual exceeds ``limits[0]`` or a radius disagrees with ``f R / Z``; CHECK_OFF_TRACK when
+    only the distance from the track's prediction (``pred``, used when ``pred[4] != 0``)
+    exceeds ``limits[3]`` per frame of gap; CHECK_CONSISTENT otherwise."""
+    X0 = X[0]
+    X1 = X[1]
+    X2 = X[2]
+    if not (np.isfinite(X0) and np.isfinite(X1) and np.isfinite(X2)) or X2 <= ball_radius:
+        return CHECK_NONE
+    if residual > limits[0]:
+        return CHECK_INCONSISTENT
+    _, _, Xr2 = _to_right(X0, X1, X2, R, T)
+    for c in range(2):
+        z = X2 if c == 0 else Xr2
+        K = K1 if c == 0 else K2
+        r = rl if c == 0 else rr
+        if z <= ball_radius:
+            return CHECK_INCONSISTENT
+        r_exp = 0.5 * (K[0, 0] + K[1, 1]) * ball_radius / z
+        if abs(r - r_exp) > limits[1] * r_exp + limits[2]:
+            return CHECK_INCONSISTENT
+    if pred[4] != 0.0:
+        d0 = X0 - pred[0]
+        d1 = X1 - pred[1]
+        d2 = X2 - pred[2]
+        if np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) > limits[3] * pred[3]:
+            return CHECK_OFF_TRACK
+    return CHECK_CONSISTENT
+
+
+@njit(cache=True)
+def quality_geometry(X0, X1, X2, Xr0, Xr1, Xr2, ul, vl, ur, vr, rl, rr, K1, d1, t1, K2, d2, t2, ball_radius,
+                     sphere_bias, out):
+    """Per camera (left, right): reprojection residual px, radius ratio and expected radius
+    ``f R / Z`` of a triangulated ball at ``X`` (left camera frame) and ``Xr`` (right camera
+    frame), NaN behind a camera, into ``out[0:6]`` as ``res_l, res_r, ratio_l, ratio_r,
+    exp_l, exp_r``. With ``sphere_bias`` the measured centre is compared with the centre of
+    the sphere's projected outline.
+
+    ``Xr`` comes from the caller (:meth:`throwcli.camera.StereoCalibration.left_to_right`):
+    the outline's circle fit amplifies the last bits of its input a millionfold, so the
+    columns stay the same bytes only with the same ``Xr`` bits."""
+    oc = np.empty(2)
+    for c in range(2):
+        a = X0 if c == 0 else Xr0
+        b = X1 if c == 0 else Xr1
+        z = X2 if c == 0 else Xr2
+        K = K1 if c == 0 else K2
+        d = d1 if c == 0 else d2
+        tl = t1 if c == 0 else t2
+        u = ul if c == 0 else ur
+        v = vl if c == 0 else vr
+        r = rl if c == 0 else rr
+        if not z > ball_radius:
+            out[c] = np.nan
+            out[2 + c] = np.nan
+            out[4 + c] = np.nan
+            continue
+        if sphere_bias:
+            _outline_centre(a, b, z, ball_radius, K, d, tl, oc)
+            pu = oc[0]
+            pv = oc[1]
+        else:
+            pu, pv = project_point(a, b, z, K, d, tl)
+        out[c] = np.hypot(u - pu, v - pv)
+        r_exp = 0.5 * (K[0, 0] + K[1, 1]) * ball_radius / z
+        out[4 + c] = r_exp
+        out[2 + c] = r / r_exp
+
+
+@njit(cache=True)
+def stereo_check_kernel(ul, vl, rl, ur, vr, rr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, W, method,
+                        bias_radius, ball_radius, limits, pred, out):
+    """Triangulate one pair of circles (:func:`_triangulate_one_kernel`, ``out[0:7]``) and
+    judge it (:func:`verdict_code`, returned); ``out[7:13]`` (the quality geometry, written
+    by :func:`quality_geometry`) is set to NaN."""
+    _triangulate_one_kernel(ul, vl, ur, vr, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, W, method, bias_radius, out)
+    for i in range(7, CHECK_OUT):
+        out[i] = np.nan
+    return verdict_code(out, out[6], rl, rr, K1, K2, R, T, ball_radius, limits, pred)
+
+
+@njit(cache=True)
+def best_pair_kernel(ca, cb, K1, d1, t1, ti1, K2, d2, t2, ti2, R, T, W, method, bias_radius, ball_radius,
+                     limits, pred, support_weight, out):
+    """The consistent pair of candidate circles ``ca (k, 4)``, ``cb (l, 4)`` (rows ``x, y, r,
+    score``, full-frame px) with the lowest ``residual - support_weight * (score_a + score_b)``
+    (the first in row order on ties); its check row in ``out``. Returns the rows ``(i, j)``,
+    ``(-1, -1)`` when no pair is consistent."""
+    tmp = np.empty(CHECK_OUT)
+    bi = -1
+    bj = -1
+    best = 0.0
+    for i in range(ca.shape[0]):
+        for j in range(cb.shape[0]):
+            code = stereo_check_kernel(ca[i, 0], ca[i, 1], ca[i, 2], cb[j, 0], cb[j, 1], cb[j, 2], K1, d1, t1, ti1,
+                                       K2, d2, t2, ti2, R, T, W, method, bias_radius, ball_radius, limits, pred,
+                                       tmp)
+            if code != CHECK_CONSISTENT:
+                continue
+            cost = tmp[6] - support_weight * (ca[i, 3] + cb[j, 3])
+            if bi < 0 or cost < best:
+                best = cost
+                bi = i
+                bj = j
+    if bi >= 0:
+        stereo_check_kernel(ca[bi, 0], ca[bi, 1], ca[bi, 2], cb[bj, 0], cb[bj, 1], cb[bj, 2], K1, d1, t1, ti1,
+                            K2, d2, t2, ti2, R, T, W, method, bias_radius, ball_radius, limits, pred, out)
+    return bi, bj
