@@ -166,3 +166,133 @@ def test_end_to_end_offset_and_error(rendered):
     toml.write_text(toml.read_text().replace('sync = "estimate"', 'sync = "hardware"'))
     raw = detect_flight(rendered / "offset")
     assert np.median(detection_errors(raw.tracks, flight.truth)) > 3 * np.median(e_got)
+
+
+def test_track_outliers_finds_wrong_circles_near_each_other(rig):
+    """Two wrong circles two frames apart (as a cluttered right image gives) are both found,
+    no good centre is, and the cleaned track is back on the true one."""
+    from throwcli.detect.sync import track_outliers
+
+    rng = np.random.default_rng(11)
+    n = 40
+    frames = np.arange(n)
+    t = frames / FPS + rng.normal(0, 20e-6, n)
+    true = _views(rig, t, "right", 0.0, rng)
+    uv = true + rng.normal(0, 0.1, (n, 2))
+    uv[[6, 9]] += [[9.0, -4.0], [-8.0, -6.0]]
+    uv[n - 1] += [6.0, 5.0]  # and one at the end of the track
+    bad, clean = track_outliers(t, uv, frames)
+    assert set(np.flatnonzero(bad)) == {6, 9, n - 1}
+    np.testing.assert_allclose(clean[[6, 9]], true[[6, 9]], atol=0.6)
+    # extrapolated at the end: the cubic's noise gain there is ~8 (0.1 px noise)
+    np.testing.assert_allclose(clean[n - 1], true[n - 1], atol=2.0)
+    np.testing.assert_array_equal(clean[~bad], uv[~bad])
+
+
+def test_no_outliers_on_a_clean_track(rig):
+    from throwcli.detect.sync import track_outliers
+
+    rng = np.random.default_rng(12)
+    frames = np.concatenate([np.arange(0, 20), np.arange(22, 45)])  # with a dropout
+    t = frames / FPS
+    bad, _ = track_outliers(t, _views(rig, t, "left", 0.15, rng), frames)
+    assert not bad.any()
+
+
+def test_offset_found_across_a_dropout_in_one_track(rig):
+    """A missing left frame splits the left track: a right frame whose shifted time falls in
+    the gap must leave the cost's frame set, not give a cost that jumps with the offset."""
+    rng = np.random.default_rng(5)
+    n = 45
+    frames = np.arange(n)
+    t = frames / FPS
+    uvr = _views(rig, t + 2e-3, "right", 0.05, rng)
+    keep = frames != 10
+    uvl = _views(rig, t, "left", 0.05, rng)
+    est = estimate_offset(rig[0], t[keep], uvl[keep], frames[keep], t, uvr, frames, 1 / FPS)
+    assert est is not None
+    assert abs(est.offset_s - 2e-3) < 20e-6
+
+
+class _Time:
+    """A flight's time model as right_shifts reads it: per-camera capture times by frame."""
+
+    active, sync = True, "estimate"
+
+    def __init__(self, stamps):
+        self.stamps = stamps
+
+    def exposure_times(self, camera, frames, fps):
+        return np.array([self.stamps[camera][int(f)] for f in frames])
+
+
+def test_right_shifts_move_the_right_centre_to_the_left_time(rig):
+    """The second pass's shift of each right centre is the right track's motion from its own
+    exposure to the left one's (reference: the path projected at both times), also for the
+    frames the first pass lost and at the flight's ends."""
+    from types import SimpleNamespace
+
+    from throwcli.detect.sync import right_shifts
+
+    rng = np.random.default_rng(21)
+    n, offset = 40, 1.7e-3
+    frames = np.arange(n)
+    tl = frames / FPS + rng.normal(0, 20e-6, n)
+    tr = frames / FPS + rng.normal(0, 20e-6, n)  # right clock: exposed at tr + offset on the left's
+    uvr = _views(rig, tr + offset, "right", 0.0, rng)  # what the right images show
+    lost = {3, 4, 17, 30}
+    results = [SimpleNamespace(frame=int(f), status="ok" if f not in lost else "stereo_mismatch" if f == 17 else "left_no_circle",
+                               uv_right=tuple(uvr[f]) if f not in lost - {17} else None) for f in frames]
+    results[25].uv_right = tuple(uvr[25] + [12.0, -9.0])  # a wrong circle: off the track, not used
+    flight = SimpleNamespace(fps=FPS, settings=SimpleNamespace(time=_Time({"left": dict(zip(frames, tl)), "right": dict(zip(frames, tr))})))
+    got = right_shifts(flight, results, offset)
+    assert sorted(got) == list(frames)
+    want = _views(rig, tl, "right", 0.0, rng) - uvr  # the right view at the left time, minus the image's
+    shift = np.array([got[f] for f in frames])
+    assert np.abs(want).max() > 2.0  # a shift the stereo check notices (1.7 ms of this throw)
+    np.testing.assert_allclose(shift, want, atol=0.05)
+
+
+@pytest.fixture(scope="module")
+def cluttered(tmp_path_factory):
+    from throwcli.simulate import build_scene_cache, flight_rng, plan_flight
+    from throwcli.simulate.flight import write_flight
+    from throwcli.simulate.rig import build_rig
+    from throwcli.simulate.timing import write_unsynced_flight
+
+    out = tmp_path_factory.mktemp("sync_clutter")
+    rig_ = build_rig()
+    cache = build_scene_cache(rig_, 300, True)
+    plan = plan_flight(rig_, flight_rng(300, 0), 48)
+    write_flight(cache, plan, out / "synced", {"seed": 300, "flight": 0})
+    write_unsynced_flight(cache, plan, out / "offset", {"seed": 300, "flight": 0}, offset_s=2e-3, jitter_s=20e-6, seed=301)
+    return out
+
+
+def _errors_mm(folder: Path, tracks) -> np.ndarray:
+    # 3D error of the ok rows against truth.csv, joined by frame (plain numpy)
+    truth = np.loadtxt(folder / "truth.csv", delimiter=",", skiprows=1, usecols=(0, 2, 3, 4))
+    ok = tracks[tracks.status == "ok"]
+    at = {int(f): p for f, *p in truth}
+    true = np.array([at[int(f)] for f in ok.frame])
+    return np.linalg.norm(ok[["x", "y", "z"]].to_numpy() - true, axis=1) * 1e3
+
+
+def test_second_pass_gets_back_the_frames_a_2ms_offset_loses(cluttered, monkeypatch):
+    """With a 2 ms offset on the cluttered scene the first pass (cameras compared at their own
+    times) loses frames to the stereo check; the second (compared at the left camera's times)
+    gets them back: as many ok frames as the synchronised flight, about its 3D error."""
+    from throwcli.detect import sync
+    from throwcli.detect.flight import detect_flight
+
+    ref = detect_flight(cluttered / "synced")
+    got = detect_flight(cluttered / "offset")
+    s = got.summary.sync
+    assert s is not None and abs(s.offset_s - 2e-3) < max(3 * s.uncertainty_s, 20e-6), s.line()
+    assert s.passes == 2 and "aligned times" in s.line()
+    monkeypatch.setattr(sync, "needs_alignment", lambda flight: False)
+    one = detect_flight(cluttered / "offset")  # the first pass alone
+    assert one.summary.ok <= ref.summary.ok - 3, (one.summary.ok, ref.summary.ok)
+    assert got.summary.ok >= ref.summary.ok - 1, (got.summary.ok, ref.summary.ok)
+    e_ref, e_got = _errors_mm(cluttered / "synced", ref.tracks), _errors_mm(cluttered / "offset", got.tracks)
+    assert np.mean(e_got) <= 1.2 * np.mean(e_ref), (np.mean(e_got), np.mean(e_ref))

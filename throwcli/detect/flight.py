@@ -171,10 +171,48 @@ def detect_flight(
                 if r.left is not None and r.right is not None and r.left.ok and r.right.ok and r.uv_left is not None:
                     balls[fr] = ((r.left.x, r.left.y, r.left.r), (r.right.x, r.right.y, r.right.r))
             estimate = estimate_flight_background(flight, images, balls)
-    det = FrameDetector(flight, params, backend, estimate)
-    keep = set(frames[i] for i in np.linspace(0, len(frames) - 1, min(keep_samples, len(frames))).astype(int)) if frames else set()
+    from throwcli.detect.sync import needs_alignment, right_shifts, synchronise
+
+    # unsynchronised cameras: a first pass finds the right track (and the offset), a second
+    # compares the cameras at aligned times (the stereo check, the candidate search and the
+    # right expected view; FrameDetector.set_right_shifts)
+    passes = 2 if needs_alignment(flight) else 1
+    keep = {frames[i] for i in np.linspace(0, len(frames) - 1, min(keep_samples, len(frames))).astype(int)} if frames else set()
+    samples: dict = {}
+    shifts = None
+    for n in range(passes):
+        det = FrameDetector(flight, params, backend, estimate)
+        if shifts is not None:
+            det.set_right_shifts(shifts)
+        step = (lambda done, total, n=n: progress(n * total + done, passes * total)) if progress is not None else None
+        results = _forward_pass(det, flight, images, problems if images is not None else {}, keep, samples, step)
+        _backward_pass(det, results, flight, images)
+        sync = synchronise(flight, results)  # per-camera time; None (nothing touched) without it
+        if n + 1 < passes:
+            shifts = right_shifts(flight, results, sync.offset_s if sync is not None else 0.0)
+            if not any(du or dv for du, dv in shifts.values()):
+                # the cameras' times agree (or no right track): a second pass would repeat the first
+                if progress is not None:
+                    progress(passes * len(frames), passes * len(frames))
+                break
+        if sync is not None:
+            sync.passes = n + 1
+    tracks = tracks_frame(results)
+    summary = summarise(flight, results, tracks)
+    summary.background = det.background_source
+    summary.sync = sync
+    return DetectResult(
+        flight=flight.name, backend=backend, params=params, frames=results, tracks=tracks,
+        summary=summary, world=flight.calibration.T_world_left is not None, samples=samples,
+    )
+
+
+def _forward_pass(det: FrameDetector, flight: Flight, images: dict | None, problems: dict, keep: set, samples: dict,
+                  progress: Callable[[int, int], None] | None) -> list[FrameResult]:
+    """Every frame through ``det`` in time order: one result per frame (input problems as
+    their own rows); the images and edge maps of the frames in ``keep`` into ``samples``."""
+    frames = flight.frames
     results: list[FrameResult] = []
-    samples = {}
     for i, fr in enumerate(frames):
         e = flight.entries[fr]
         t = fr / flight.fps
@@ -198,18 +236,7 @@ def detect_flight(
                     samples[fr] = (left.copy(), right.copy(), *det.last_edges())
         if progress is not None:
             progress(i + 1, len(frames))
-    _backward_pass(det, results, flight, images)
-    from throwcli.detect.sync import synchronise  # per-camera time; None (nothing touched) without it
-
-    sync = synchronise(flight, results)
-    tracks = tracks_frame(results)
-    summary = summarise(flight, results, tracks)
-    summary.background = det.background_source
-    summary.sync = sync
-    return DetectResult(
-        flight=flight.name, backend=backend, params=params, frames=results, tracks=tracks,
-        summary=summary, world=flight.calibration.T_world_left is not None, samples=samples,
-    )
+    return results
 
 
 def _backward_pass(det: FrameDetector, results: list[FrameResult], flight: Flight, images: dict | None) -> None:

@@ -18,14 +18,21 @@ from typing import NamedTuple
 import numpy as np
 
 from throwcli import config
-from throwcli.camera import project_point
 from throwcli.config import DetectParams
 from throwcli.detect.backend import backend_params, build_frame_impl, check_backend
 from throwcli.detect.base import FrameSetup
-from throwcli.detect.quality import FrameQuality, geometry, support_pair
+from throwcli.detect.quality import FrameQuality, support_pair
 from throwcli.errors import ParameterError
 from throwcli.io.flight import Flight, FrameProblem
-from throwcli.stages.stereo import StereoPoint, StereoRig
+from throwcli.stages.roi import track_predict, views_kernel
+from throwcli.stages.stereo import (
+    CHECK_CONSISTENT,
+    CHECK_NONE,
+    CHECK_OUT,
+    StereoPoint,
+    StereoRig,
+    check_limits,
+)
 from throwcli.types import CircleFit
 
 #: The triangulation method of the detector (DLT: the estimator with an OpenCV reference).
@@ -48,6 +55,24 @@ class Verdict(IntEnum):
     def word(self) -> str:
         """The verdict's word in tracks.csv (:data:`throwcli.detect.quality.VERDICT_WORDS`)."""
         return self.name.lower()
+
+
+class FramePlan(NamedTuple):
+    """What one frame is searched with (:meth:`FrameDetector.plan`)."""
+
+    frame: int
+    entry: object  # the flight's offsets entry of the frame
+    #: which background (recorded | estimated | none)
+    source: str
+    #: the stereo check mode (reject | prefer | off)
+    check: str
+    #: perf_counter_ns at the start of the frame's bookkeeping
+    t0: int
+    windows: tuple
+    gates: np.ndarray | None
+    thresholds: tuple[float, float] | None
+    #: the frame's implementation (backend, with or without background, shape)
+    impl: object
 
 
 class ExpectedView(NamedTuple):
@@ -215,6 +240,19 @@ class FrameDetector:
         self.check_mode = self._check_mode(self.backgrounds is not None)
         self._impls = {}  # (with background, shape) -> implementation, built at first use
         self._impl = None  # the last frame's
+        # the per-frame bookkeeping's arrays, made once per flight: the stereo check's rows
+        # (the first pair, the acquired one), the track's prediction, the expected views
+        self._limits = check_limits(config.STEREO_MAX_RESIDUAL_PX, config.STEREO_RADIUS_TOL,
+                                    config.STEREO_RADIUS_PAD_PX, config.TRACK_MAX_JUMP_M)
+        self._check_out = np.empty(CHECK_OUT)
+        self._acq_out = np.empty(CHECK_OUT)
+        self._pred_arr = np.zeros(5)
+        self._views_out = np.empty((2, 4))
+        self._track_f = np.empty(max(16, len(flight.frames)), np.int64)
+        self._track_X = np.empty((self._track_f.size, 3))
+        #: frame -> (du, dv): the right centre's motion from the right camera's exposure to
+        #: the left camera's (unsynchronised cameras, :meth:`set_right_shifts`); empty: none
+        self.right_shifts: dict[int, tuple[float, float]] = {}
         self.reset()
 
     def _check_mode(self, with_background: bool) -> str:
@@ -235,8 +273,24 @@ class FrameDetector:
         """Forget the track (history, prediction, off-track count): the next frame starts a
         new one, as at the start of a flight. The backend's buffers are kept."""
         self.history: list[tuple[int, np.ndarray]] = []  # (frame, X_left) of good frames
+        self._n_track = 0  # history's entries mirrored in _track_f / _track_X for the kernels
         self._pred = None  # this frame's track prediction (X_left, gap, points) or None
         self._off_track = 0  # consecutive frames whose consistent pair left the track
+
+    def _track_add(self, frame: int, X: np.ndarray) -> None:
+        """Append a good position to the history and to its kernel mirror."""
+        self.history.append((frame, X))
+        n = self._n_track
+        if n == self._track_f.size:
+            self._track_f = np.concatenate([self._track_f, np.empty_like(self._track_f)])
+            self._track_X = np.concatenate([self._track_X, np.empty_like(self._track_X)])
+        self._track_f[n] = frame
+        self._track_X[n] = X
+        self._n_track = n + 1
+
+    def _track_clear(self) -> None:
+        self.history.clear()
+        self._n_track = 0
 
     def last_edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Copies of the edge maps (left, right subimage) of the last detected frame."""
@@ -290,7 +344,7 @@ class FrameDetector:
         calib = self.flight.calibration
         if pred is not None:
             X, gap, _ = pred
-            unc = None
+            unc = -1.0
             frac = config.RADIUS_WINDOW_FRACTION
         elif config.CROP_PRIOR_PX > 0 and not with_background:
             h, w = shape
@@ -303,20 +357,22 @@ class FrameDetector:
             X = self.rig.triangulate_one(cu[0, 0], cu[0, 1], cv[0, 0], cv[0, 1]).X_left
             if not np.all(np.isfinite(X)):
                 return None
-            unc = config.CROP_PRIOR_PX
+            unc = float(config.CROP_PRIOR_PX)
             frac = config.CROP_RADIUS_FRACTION
+            gap = 1
         else:
             return None
-        Xr = calib.left_to_right(X)[0]
-        views = []
-        for Xc, cam in ((X, calib.left), (Xr, calib.right)):
-            if Xc[2] <= self.ball_radius:
-                return None
-            uv = project_point(Xc[0], Xc[1], Xc[2], cam.K, cam.dist14, cam.tilt)
-            r = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
-            g = unc if unc is not None else config.GATE_CENTRE_PX + config.GATE_CENTRE_FRACTION * r + config.GATE_GAP_PX * (gap - 1)
-            views.append(ExpectedView(float(uv[0]), float(uv[1]), float(r), float(g), float(frac)))
-        return (views[0], views[1])
+        rig = self.rig
+        o = self._views_out
+        if not views_kernel(float(X[0]), float(X[1]), float(X[2]), rig.K1, rig.d1, rig.t1, rig.K2, rig.d2, rig.t2,
+                            rig.R, rig.T, float(self.ball_radius), unc, int(gap), float(config.GATE_CENTRE_PX),
+                            float(config.GATE_CENTRE_FRACTION), float(config.GATE_GAP_PX), o):
+            return None
+        frac = float(frac)
+        # the right image shows the ball at its own exposure time (no shift: synchronised)
+        du, dv = self._shift(frame)
+        return (ExpectedView(float(o[0, 0]), float(o[0, 1]), float(o[0, 2]), float(o[0, 3]), frac),
+                ExpectedView(float(o[1, 0]) - du, float(o[1, 1]) - dv, float(o[1, 2]), float(o[1, 3]), frac))
 
     def radius_windows(self, frame: int, views=None) -> tuple[tuple[float, float], tuple[float, float]]:
         """The (rmin, rmax) radius window per image, px.
@@ -378,21 +434,34 @@ class FrameDetector:
         recent history. The history may run backwards in time (:meth:`seed_track`, the
         backward pass of :func:`~throwcli.detect.flight.detect_flight`): gaps are distances.
         """
-        last = self.history[-config.PREDICT_POINTS:]
-        if not last or abs(frame - last[-1][0]) > config.GATE_MAX_GAP:
+        X = np.empty(3)
+        gap, used = track_predict(self._track_f, self._track_X, self._n_track, int(frame),
+                                  int(config.PREDICT_POINTS), int(config.GATE_MAX_GAP), X)
+        if used == 0:
             return None
-        h = [(f, X) for f, X in last if abs(last[-1][0] - f) < 2 * config.PREDICT_POINTS]
-        if len(h) < 2:
-            return None
-        f = np.array([a for a, _ in h], dtype=np.float64)
-        X = np.array([b for _, b in h])
-        # a least-squares line: gravity bends the path by < 1 mm over a frame, while a
-        # quadratic through few far (noisy-depth) points extrapolates noise by centimetres
-        tm = f.mean()
-        Xm = X.mean(axis=0)
-        dt = f - tm
-        slope = (dt @ (X - Xm)) / (dt @ dt)
-        return Xm + slope * (frame - tm), int(abs(frame - f[-1])), len(h)
+        return X, int(gap), int(used)
+
+    def set_right_shifts(self, shifts: dict[int, tuple[float, float]]) -> None:
+        """Compare the cameras at the left camera's exposure times (unsynchronised stereo).
+
+        With a clock offset the right image of a frame shows the ball where it was at another
+        time than the left image: the pair misses the epipolar line by the ball's motion in
+        between, and the track (left-camera times) predicts the right view off the ball. With
+        ``shifts`` each right centre is moved by its frame's shift before the stereo check,
+        the candidate search and the quality, and the right expected view is moved back by
+        it; the reported ``uv_right`` stays the measured centre (the sync module
+        interpolates the right track itself, :func:`throwcli.detect.sync.synchronise`).
+
+        Parameters
+        ----------
+        shifts : dict
+            frame -> ``(du, dv)`` px: the right track at the left frame's time minus the right
+            track at the right frame's own time (:func:`throwcli.detect.sync.right_shifts`).
+        """
+        self.right_shifts = {int(k): (float(v[0]), float(v[1])) for k, v in shifts.items()}
+
+    def _shift(self, frame: int) -> tuple[float, float]:
+        return self.right_shifts.get(frame, (0.0, 0.0)) if self.right_shifts else (0.0, 0.0)
 
     def has_track(self, frame: int) -> bool:
         """Whether the track predicts frame ``frame`` (recent good frames on either side)."""
@@ -401,7 +470,7 @@ class FrameDetector:
     def seed_track(self, frame: int, X_left: np.ndarray) -> None:
         """Add a trusted position (left camera frame) to the track, as a good frame would."""
         self._off_track = 0
-        self.history.append((int(frame), np.asarray(X_left, dtype=np.float64)))
+        self._track_add(int(frame), np.asarray(X_left, dtype=np.float64))
 
     def thresholds(self, frame: int) -> tuple[float, float] | None:
         """Fixed or light-profile thresholds; None means automatic per image."""
@@ -429,31 +498,59 @@ class FrameDetector:
         -------
         FrameResult
         """
+        plan = self.plan(frame, left.shape)
+        e = plan.entry
+        fits, used_th = self._impl.circles(frame, left, right, e.left_offset, e.right_offset, plan.thresholds,
+                                           plan.windows, plan.gates, timings)
+        return self.finish(plan, fits, used_th, timings)
+
+    def plan(self, frame: int, shape) -> FramePlan:
+        """What frame ``frame`` (subimages of ``shape``) is searched with: the first half of
+        :meth:`detect`, before the circles (a caller that finds the circles of many frames in
+        one kernel call, :mod:`throwcli.detect.batch`, runs :meth:`finish` after it).
+
+        Selects the frame's implementation (``self._impl``) and predicts the track.
+        """
         e = self.flight.entries[frame]
-        t = frame / self.flight.fps
-        source = self.frame_background(frame, left.shape)
+        source = self.frame_background(frame, shape)
         with_bg = source != "none"
-        self._impl = self._impl_for(with_bg, left.shape)
-        check = self._check_mode(with_bg)
+        self._impl = self._impl_for(with_bg, shape)
         t0 = time.perf_counter_ns()
         offsets = (e.left_offset, e.right_offset)
-        views = self.expected_views(frame, offsets, left.shape, with_bg)
+        views = self.expected_views(frame, offsets, shape, with_bg)
         windows = self.radius_windows(frame, views)
         gates = self.gates(views, windows, offsets)
-        th = self.thresholds(frame)
-        res = FrameResult(frame=frame, t=t, status="ok", windows=windows, background=source)
-        fits, used_th = self._impl.circles(frame, left, right, e.left_offset, e.right_offset, th, windows, gates, timings)
+        return FramePlan(frame, e, source, self._check_mode(with_bg), t0, windows, gates, self.thresholds(frame),
+                         self._impl)
+
+    def finish(self, plan: FramePlan, fits, used_th, timings: dict[str, float] | None = None,
+               impl=None) -> FrameResult:
+        """The second half of :meth:`detect`: the stereo check of the circles ``fits`` found
+        as ``plan`` says (with thresholds ``used_th``), candidates searched if needed, the
+        track updated.
+
+        ``impl`` holds the frame's edge maps and candidates (default: the plan's
+        implementation, which found the circles); it becomes the detector's last one."""
+        if impl is not None:
+            self._impl = impl
+        frame, e, check, t0 = plan.frame, plan.entry, plan.check, plan.t0
+        res = FrameResult(frame=frame, t=frame / self.flight.fps, status="ok", windows=plan.windows,
+                          background=plan.source)
         res.left, res.right = fits
         res.thresholds = used_th
         t1 = time.perf_counter_ns()
-        sol = self._solve(fits, e) if fits[0].ok and fits[1].ok else None
-        if check != "off" and (sol is None or sol[1] != Verdict.CONSISTENT):
+        pred = self._pred_row()
+        out = self._check_out
+        code = self._check(fits, e, pred, out, frame) if fits[0].ok and fits[1].ok else CHECK_NONE
+        if check != "off" and code != CHECK_CONSISTENT:
             # inconsistent or missing: search the detectors' other candidates for a pair
             # that the stereo geometry and the ball's known size agree on
-            alt = self._acquire(frame, e)
+            alt = self._acquire(frame, e, pred, self._acq_out)
             if alt is not None:
-                fits, sol = alt
+                fits = alt
                 res.left, res.right = fits
+                out = self._acq_out
+                code = CHECK_CONSISTENT
         if timings is not None:
             timings["triangulate"] = (time.perf_counter_ns() - t1) / 1e6
         bad = [(side, f) for side, f in (("left", fits[0]), ("right", fits[1])) if not f.ok]
@@ -464,20 +561,21 @@ class FrameDetector:
             return res
         res.uv_left = (fits[0].x + e.left_offset[0], fits[0].y + e.left_offset[1])
         res.uv_right = (fits[1].x + e.right_offset[0], fits[1].y + e.right_offset[1])
-        if sol is None:
+        if code == CHECK_NONE:
             res.status = "triangulation_failed"
             self._record_timing(timings, "total", t0)
             return res
-        point, verdict = sol
-        res.residual = point.residual
+        verdict = Verdict(code)
+        res.residual = float(out[6])
         res.verdict = verdict
-        res.quality = self.quality(fits, point, (res.uv_left, res.uv_right))
+        du, dv = self._shift(frame)
+        res.quality = self._quality_from(fits, (res.uv_left, (res.uv_right[0] + du, res.uv_right[1] + dv)), out)
         if check != "off" and verdict == Verdict.OFF_TRACK:
             # geometry agrees but the track does not: after a few such frames the track,
             # not the detection, is what is wrong, so start it again from here
             self._off_track += 1
             if self._off_track >= config.TRACK_RESET_FRAMES:
-                self.history.clear()
+                self._track_clear()
                 verdict = Verdict.CONSISTENT
             elif check == "reject":
                 res.status = "off_track"
@@ -487,9 +585,9 @@ class FrameDetector:
             res.status = "stereo_mismatch"
             self._record_timing(timings, "total", t0)
             return res
-        # the point's arrays are its own (StereoPoint copies them out of the kernel's buffer)
-        res.X_left = point.X_left
-        res.X_world = point.X_world if point.X_world is not None else res.X_left.copy()
+        # the result's arrays are its own (copied out of the check's row)
+        res.X_left = out[0:3].copy()
+        res.X_world = out[3:6].copy() if self.rig.has_world else res.X_left.copy()
         weak = res.quality.weak() if check != "off" else None
         if check != "off" and (verdict != Verdict.CONSISTENT or weak is not None):
             # the position is written, but the evidence does not earn "ok" (and such a
@@ -498,9 +596,33 @@ class FrameDetector:
             res.message = weak or f"stereo check: {verdict.word}"
         elif check == "off" or verdict == Verdict.CONSISTENT:
             self._off_track = 0
-            self.history.append((frame, res.X_left))
+            self._track_add(frame, res.X_left)
         self._record_timing(timings, "total", t0)
         return res
+
+    def _pred_row(self) -> np.ndarray:
+        """This frame's track prediction as the stereo check's (5,) row ``X, Y, Z, gap, use``:
+        the track test runs once the track rests on enough frames
+        (:data:`~throwcli.config.TRACK_MIN_POINTS`) that one bad early frame cannot steer it."""
+        p = self._pred_arr
+        if self._pred is not None and self._pred[2] >= config.TRACK_MIN_POINTS:
+            X_pred, gap, _ = self._pred
+            p[0:3] = X_pred
+            p[3] = gap
+            p[4] = 1.0
+        else:
+            p[4] = 0.0
+        return p
+
+    def _quality_from(self, fits, uv, out: np.ndarray) -> FrameQuality:
+        """The evidence behind the reported pair (full-frame centres ``uv``): the circles'
+        edge support on the last frame's edge maps and the geometry of the check row ``out``
+        (written into ``out[7:13]``)."""
+        support = support_pair(self._impl.edge_maps(), fits)
+        self.rig.quality_into(uv[0][0], uv[0][1], fits[0].r, uv[1][0], uv[1][1], fits[1].r, self.ball_radius,
+                              self.params.sphere_bias, out)
+        return FrameQuality(support, (float(out[7]), float(out[8])), (float(out[9]), float(out[10])),
+                            (float(out[11]), float(out[12])))
 
     def quality(self, fits, point: StereoPoint, uv) -> FrameQuality:
         """The evidence behind a triangulated pair (:class:`~throwcli.detect.quality.FrameQuality`).
@@ -513,64 +635,46 @@ class FrameDetector:
         uv : ((u, v), (u, v))
             Their full-frame centres.
         """
+        from throwcli.detect.quality import geometry
+
         support = support_pair(self._impl.edge_maps(), fits)
         res, ratio, expected = geometry(self.flight.calibration, point.X_left, uv, (fits[0].r, fits[1].r),
                                         self.ball_radius, self.params.sphere_bias)
         return FrameQuality(support, res, ratio, expected)
 
-    def _solve(self, fits, e) -> tuple[StereoPoint, Verdict] | None:
-        """Triangulate one pair of circles; returns (point, verdict) or None."""
-        ul = fits[0].x + e.left_offset[0]
-        vl = fits[0].y + e.left_offset[1]
-        ur = fits[1].x + e.right_offset[0]
-        vr = fits[1].y + e.right_offset[1]
-        point = self._impl.triangulate(ul, vl, ur, vr)
-        X = point.X_left
-        if not np.all(np.isfinite(X)) or X[2] <= self.ball_radius:
-            return None
-        return point, self._consistent(point, fits[0].r, fits[1].r)
+    def _check(self, fits, e, pred: np.ndarray, out: np.ndarray, frame: int = -1) -> int:
+        """Triangulate and judge one pair of circles into ``out`` (a stereo check row,
+        :data:`~throwcli.stages.stereo.CHECK_OUT`, quality still NaN); the verdict code.
+        The right centre is taken at the left camera's time (:meth:`set_right_shifts`)."""
+        du, dv = self._shift(frame)
+        return self._impl.check_pair(
+            fits[0].x + e.left_offset[0], fits[0].y + e.left_offset[1], fits[0].r,
+            fits[1].x + e.right_offset[0] + du, fits[1].y + e.right_offset[1] + dv, fits[1].r,
+            self._limits, pred, out,
+        )
 
-    def _consistent(self, point: StereoPoint, r_left: float, r_right: float) -> Verdict:
-        """CONSISTENT when the stereo residual is small, both radii are what a ball of the
-        known size shows at that depth, and the position is near the track's prediction;
-        OFF_TRACK when only the last fails; INCONSISTENT otherwise."""
-        if point.residual > config.STEREO_MAX_RESIDUAL_PX:
-            return Verdict.INCONSISTENT
-        calib = self.flight.calibration
-        Xl = point.X_left
-        Xr = calib.left_to_right(Xl)[0]
-        for Xc, cam, r in ((Xl, calib.left, r_left), (Xr, calib.right, r_right)):
-            if Xc[2] <= self.ball_radius:
-                return Verdict.INCONSISTENT
-            r_exp = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) * self.ball_radius / Xc[2]
-            if abs(r - r_exp) > config.STEREO_RADIUS_TOL * r_exp + config.STEREO_RADIUS_PAD_PX:
-                return Verdict.INCONSISTENT
-        if self._pred is not None and self._pred[2] >= config.TRACK_MIN_POINTS:
-            # a ball cannot jump: stay near where the track says it is (once the track rests
-            # on enough frames that one bad early frame cannot steer it)
-            X_pred, gap, _ = self._pred
-            if np.linalg.norm(Xl - X_pred) > config.TRACK_MAX_JUMP_M * gap:
-                return Verdict.OFF_TRACK
-        return Verdict.CONSISTENT
-
-    def _acquire(self, frame: int, e):
-        """The most consistent pair among each image's candidate circles, or None."""
+    def _acquire(self, frame: int, e, pred: np.ndarray, out: np.ndarray):
+        """The most consistent pair among each image's candidate circles (its check row in
+        ``out``), or None."""
         cands = self._impl.candidates(frame, config.ACQUIRE_CANDIDATES)
         if cands is None or len(cands[0]) == 0 or len(cands[1]) == 0:
             return None
-        best = None
-        for a in cands[0]:
-            for b in cands[1]:
-                fa = CircleFit(float(a[0]), float(a[1]), float(a[2]), float(a[3]))
-                fb = CircleFit(float(b[0]), float(b[1]), float(b[2]), float(b[3]))
-                sol = self._solve((fa, fb), e)
-                if sol is None or sol[1] != Verdict.CONSISTENT:
-                    continue
-                # prefer well-supported pairs, then small residuals
-                cost = sol[0].residual - 0.02 * (a[3] + b[3])
-                if best is None or cost < best[0]:
-                    best = (cost, (fa, fb), sol)
-        return None if best is None else (best[1], best[2])
+        full = []
+        for c, off in zip(cands, (e.left_offset, e.right_offset)):
+            f = np.array(c, dtype=np.float64)
+            f[:, 0] += off[0]
+            f[:, 1] += off[1]
+            full.append(f)
+        du, dv = self._shift(frame)
+        full[1][:, 0] += du
+        full[1][:, 1] += dv
+        # prefer well-supported pairs, then small residuals
+        i, j = self._impl.best_pair(full[0], full[1], self._limits, pred, 0.02, out)
+        if i < 0:
+            return None
+        a, b = cands[0][i], cands[1][j]
+        return (CircleFit(float(a[0]), float(a[1]), float(a[2]), float(a[3])),
+                CircleFit(float(b[0]), float(b[1]), float(b[2]), float(b[3])))
 
     @staticmethod
     def _record_timing(timings, key, t0):

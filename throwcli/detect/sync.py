@@ -78,6 +78,11 @@ class SyncResult:
     dropped: int = 0
     #: low-confidence frames (stereo check inconsistent) that are consistent once aligned: ok
     recovered: int = 0
+    #: frames with a 2D centre off its camera's track (:func:`track_outliers`)
+    outliers: int = 0
+    #: detection passes: 2 when the frames were detected again with the cameras compared at
+    #: the left camera's times (:func:`right_shifts`)
+    passes: int = 1
     estimate: OffsetEstimate | None = None
     warnings: list[str] = field(default_factory=list)
 
@@ -88,7 +93,9 @@ class SyncResult:
         unc = f" ± {self.uncertainty_s * 1e6:.1f} µs" if self.uncertainty_s is not None else ""
         return (f"sync: {self.mode}, right camera offset {self.offset_s * 1e6:+.1f} µs{unc}; "
                 f"{self.frames} frames triangulated at the left camera's times" + (f", {self.recovered} recovered" if self.recovered else "")
-                + (f", {self.dropped} dropped" if self.dropped else ""))
+                + (f", {self.dropped} dropped" if self.dropped else "")
+                + (f", {self.outliers} centres off their track replaced" if self.outliers else "")
+                + ("; detected twice, the second time at aligned times" if self.passes > 1 else ""))
 
 
 def track_interpolator(t: np.ndarray, uv: np.ndarray, frames: np.ndarray, reach_s: float = 0.0) -> Callable[[np.ndarray], np.ndarray]:
@@ -139,6 +146,78 @@ def track_interpolator(t: np.ndarray, uv: np.ndarray, frames: np.ndarray, reach_
     return at
 
 
+def track_outliers(t: np.ndarray, uv: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """2D centres off their camera's track, and the track with them replaced.
+
+    Each centre is compared with the least-squares cubic (a quadratic with three) in time
+    through its nearest four neighbours of the same run (at most four frames away, not
+    themselves flagged). A miss's noise is the centre noise ``sigma`` times the prediction's
+    gain ``sqrt(1 + |w|^2)`` (``w`` the prediction's weights on the neighbours: small inside
+    a run, large where the cubic extrapolates at a run's end); ``sigma`` is the robust
+    spread of the misses divided by their gains. The centre whose miss most exceeds
+    ``max(SYNC_OUTLIER_MADS sigma gain, SYNC_OUTLIER_PX)`` is flagged, at most a third of the
+    centres, and the misses are recomputed without it (one wrong circle spoils its
+    neighbours' predictions, not only its own).
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        Increasing times, s.
+    uv : ndarray (n, 2)
+        The centres, px.
+    frames : ndarray (n,)
+        Frame numbers (a missing frame ends a run).
+
+    Returns
+    -------
+    outlier : ndarray (n,) bool
+    uv_clean : ndarray (n, 2)
+        ``uv`` with each outlier replaced by its prediction from the kept neighbours (so that
+        :func:`track_interpolator` bridges it as it would a good centre).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64)
+    frames = np.asarray(frames, dtype=np.int64)
+    n = len(t)
+    run = np.concatenate([[0], np.cumsum(np.diff(frames) != 1)]) if n else np.zeros(0, dtype=np.int64)
+    scale = float(np.median(np.diff(t))) if n > 1 else 1.0
+    flagged = np.zeros(n, dtype=bool)
+    clean = uv.copy()
+
+    def predict(k: int) -> tuple[np.ndarray, float] | None:
+        near = np.flatnonzero((run == run[k]) & ~flagged & (np.abs(frames - frames[k]) <= 4))
+        near = near[near != k]
+        if len(near) < 3:
+            return None
+        near = near[np.argsort(np.abs(frames[near] - frames[k]), kind="stable")[:4]]
+        x = (t[near] - t[k]) / scale
+        A = np.vander(x, min(len(near), 4), increasing=True)
+        w = np.linalg.pinv(A)[0]  # the fit's value at x = 0, as weights on the neighbours
+        return w @ uv[near], float(np.sqrt(1.0 + w @ w))
+
+    for _ in range(n // 3):
+        miss, gain = np.full(n, np.nan), np.full(n, np.nan)
+        for k in np.flatnonzero(~flagged):
+            got = predict(int(k))
+            if got is not None:
+                miss[k], gain[k] = float(np.hypot(*(uv[k] - got[0]))), got[1]
+        if np.count_nonzero(np.isfinite(miss)) < 5:
+            break
+        # the noise of a centre, from the misses divided by their gains (the median length of
+        # a 2D Gaussian miss is 1.1774 sigma); each miss is held against its own noise
+        sigma = float(np.nanmedian(miss / gain)) / 1.1774
+        score = miss / np.maximum(config.SYNC_OUTLIER_MADS * sigma * gain, config.SYNC_OUTLIER_PX)
+        k = int(np.nanargmax(score))
+        if not score[k] > 1.0:
+            break
+        flagged[k] = True
+    for k in np.flatnonzero(flagged):
+        got = predict(int(k))
+        if got is not None:
+            clean[k] = got[0]
+    return flagged, clean
+
+
 def _huber_sq(r: np.ndarray, c: float) -> np.ndarray:
     # r^2 inside c, linear beyond (C1: the cost stays smooth for the parabola)
     a = np.abs(r)
@@ -161,6 +240,7 @@ def estimate_offset(
     t_left: np.ndarray, uv_left: np.ndarray, frames_left: np.ndarray,
     t_right: np.ndarray, uv_right: np.ndarray, frames_right: np.ndarray,
     period_s: float, search_s: float | None = None, seed: int = 0,
+    measured_left: np.ndarray | None = None, measured_right: np.ndarray | None = None,
 ) -> OffsetEstimate | None:
     """Estimate the right camera's clock offset from the two cameras' 2D tracks.
 
@@ -178,6 +258,9 @@ def estimate_offset(
         Half-width of the search, s (default ``SYNC_SEARCH_PERIODS`` periods).
     seed : int
         Seed of the bootstrap.
+    measured_left, measured_right : ndarray of bool, optional
+        Which centres are measurements (default all): the others (centres replaced by
+        :func:`track_outliers`) shape the interpolated tracks but are no term of the cost.
 
     Returns
     -------
@@ -189,14 +272,24 @@ def estimate_offset(
     interp = track_interpolator(t_right, uv_right, frames_right)
     t_left = np.asarray(t_left, dtype=np.float64)
     uv_left = np.asarray(uv_left, dtype=np.float64)
+    coarse = np.linspace(-search, search, 2 * config.SYNC_COARSE_STEPS + 1)
+
+    def everywhere(fn, tq: np.ndarray) -> np.ndarray:
+        # defined at every offset searched (both ends alone would let a shift cross a gap
+        # between two runs); the coarse step is far below a missing frame's gap
+        return np.all([np.isfinite(fn(tq + d)[:, 0]) for d in coarse], axis=0)
+
     # frames whose right centre exists at every offset searched: the cost's frame set is fixed
-    ok = np.isfinite(interp(t_left - search)[:, 0]) & np.isfinite(interp(t_left + search)[:, 0])
-    ok &= np.isfinite(interp(t_left)[:, 0])
+    ok = everywhere(interp, t_left)
     # and the other way round: the left track interpolated to the right camera's times
     interp_l = track_interpolator(t_left, uv_left, frames_left)
     t_right = np.asarray(t_right, dtype=np.float64)
     uv_right = np.asarray(uv_right, dtype=np.float64)
-    ok_r = np.isfinite(interp_l(t_right - search)[:, 0]) & np.isfinite(interp_l(t_right + search)[:, 0])
+    ok_r = everywhere(interp_l, t_right)
+    if measured_left is not None:
+        ok &= np.asarray(measured_left, dtype=bool)
+    if measured_right is not None:
+        ok_r &= np.asarray(measured_right, dtype=bool)
     if np.count_nonzero(ok) < config.SYNC_MIN_FRAMES or np.count_nonzero(ok_r) < config.SYNC_MIN_FRAMES:
         return None
     tl, uvl = t_left[ok], uv_left[ok]
@@ -210,7 +303,6 @@ def estimate_offset(
         return np.concatenate([triangulate(calib, uvl, interp(tl - d)).residual,
                                triangulate(calib, interp_l(tr + d), uvr).residual])
 
-    coarse = np.linspace(-search, search, 2 * config.SYNC_COARSE_STEPS + 1)
     R = np.array([residuals(d) for d in coarse])  # (grid, frames)
     med = np.nanmedian(R, axis=1)
     j = int(np.nanargmin(med))
@@ -253,6 +345,78 @@ def estimate_offset(
         residual_zero_px=float(np.nanmedian(residuals(0.0))),
         grid_s=np.concatenate([coarse, fine]), cost=np.concatenate([_huber_sq(np.nan_to_num(R, nan=1e6), c).mean(axis=1), cost]),
     )
+
+
+def needs_alignment(flight) -> bool:
+    """Whether the flight's cameras are compared at aligned times (``sync`` is ``"estimate"``
+    or an offset): then :func:`throwcli.detect.flight.detect_flight` detects twice, the
+    second time with :func:`right_shifts`."""
+    time = getattr(flight.settings, "time", None)
+    return time is not None and time.active and time.sync != "hardware"
+
+
+def right_shifts(flight, results: list, offset_s: float) -> dict[int, tuple[float, float]]:
+    """How far each frame's right centre moves between the right camera's exposure and the
+    left camera's, from a first detection's right track.
+
+    The right image of frame ``k`` shows the ball at right-clock time ``tR[k]``; the left
+    image at ``tL[k]``, which is right-clock ``tL[k] - offset``. The shift is the right track's
+    value at ``tL[k] - offset`` minus its value at ``tR[k]``, the track being a least-squares
+    quadratic in time through the first pass's right centres within ``SYNC_SHIFT_FRAMES``
+    frames (at least three; else through all of them). The centres are those of frames with
+    a pair (ok, low confidence, or rejected by the stereo check: a clock offset is what makes
+    a good pair fail it), without those off their track (:func:`track_outliers`).
+
+    Parameters
+    ----------
+    flight : throwcli.io.flight.Flight
+    results : list of FrameResult
+        The first detection, in frame order.
+    offset_s : float
+        The right camera's clock offset, s.
+
+    Returns
+    -------
+    dict
+        frame -> ``(du, dv)`` px for every frame of ``results`` (empty with fewer than three
+        right centres), for :meth:`throwcli.detect.frame.FrameDetector.set_right_shifts`.
+    """
+    time = flight.settings.time
+    frames = np.array([r.frame for r in results], dtype=np.int64)
+    if not len(frames):
+        return {}
+    tL = time.exposure_times("left", frames, flight.fps)
+    tR = time.exposure_times("right", frames, flight.fps)
+    paired = ("ok", STATUS_LOW_CONFIDENCE, "stereo_mismatch", "off_track")
+    has = np.array([r.status in paired and r.uv_right is not None for r in results])
+    if np.count_nonzero(has) < 3:
+        return {}
+    f, t = frames[has], tR[has]
+    uv = np.array([r.uv_right for r, h in zip(results, has) if h], dtype=np.float64)
+    bad, _ = track_outliers(t, uv, f)
+    f, t, uv = f[~bad], t[~bad], uv[~bad]
+    if len(f) < 3:
+        return {}
+    scale = 1.0 / flight.fps
+    reach = config.SYNC_SHIFT_FRAMES
+
+    def fit(near: np.ndarray, t0: float):
+        # quadratic (a line with two points) about t0, in frame periods for conditioning
+        x = (t[near] - t0) / scale
+        A = np.vander(x, min(len(near), 3), increasing=True)
+        return np.linalg.lstsq(A, uv[near], rcond=None)[0]
+
+    every = np.arange(len(f))
+    out = {}
+    for k in range(len(frames)):
+        near = np.flatnonzero(np.abs(f - frames[k]) <= reach)
+        if len(near) < 3:
+            near = every
+        c = fit(near, tR[k])
+        x = (tL[k] - offset_s - tR[k]) / scale
+        d = c[1] * x + (c[2] * x * x if len(c) > 2 else 0.0)
+        out[int(frames[k])] = (float(d[0]), float(d[1]))
+    return out
 
 
 def synchronise(flight, results: list) -> SyncResult | None:
@@ -301,8 +465,13 @@ def synchronise(flight, results: list) -> SyncResult | None:
     fr, tl, tr = frames[ok], tL[ok], tR[ok]
     period = 1.0 / flight.fps
     calib = flight.calibration
+    # a wrong circle in one camera would bend that camera's interpolated track, and so the
+    # positions of its neighbours too: such centres are replaced by their track's value
+    bad_l, uvl_clean = track_outliers(tl, uvl, fr)
+    bad_r, uvr_clean = track_outliers(tr, uvr, fr)
+    out.outliers = int(np.count_nonzero(bad_l | bad_r))
     if sync == "estimate":
-        est = estimate_offset(calib, tl, uvl, fr, tr, uvr, fr, period)
+        est = estimate_offset(calib, tl, uvl_clean, fr, tr, uvr_clean, fr, period, measured_left=~bad_l, measured_right=~bad_r)
         if est is None:
             out.warnings.append(f"{flight.path}: sync = 'estimate' found no clock offset ({int(ok.sum())} ok frames; "
                                 f"at least {config.SYNC_MIN_FRAMES} with neighbours are needed); the stamps are used as they are")
@@ -311,11 +480,14 @@ def synchronise(flight, results: list) -> SyncResult | None:
             if abs(est.offset_s) > 0.9 * config.SYNC_SEARCH_PERIODS * period:
                 out.warnings.append(f"{flight.path}: the estimated offset {est.offset_s * 1e3:+.3f} ms lies at the edge of the search "
                                     f"(±{config.SYNC_SEARCH_PERIODS:g} frame periods): the stamps may be off by whole frames")
-    interp = track_interpolator(tr, uvr, fr, reach_s=0.5 * period)
+    interp = track_interpolator(tr, uvr_clean, fr, reach_s=0.5 * period)
     uvr_at = interp(tl - out.offset_s)
     rig = StereoRig(calib)
     ball = flight.settings.ball_radius_m
     for i, r in enumerate(r for r, o in zip(results, ok) if o):
+        if bad_l[i]:
+            # the left centre is this frame's position: one off its track is not trusted
+            r.status, r.message = STATUS_LOW_CONFIDENCE, "left centre off the left camera's track (sync)"
         u = uvr_at[i]
         if not np.isfinite(u[0]):
             r.status, r.message = "triangulation_failed", "no right centre at the left camera's time (sync)"
@@ -328,7 +500,7 @@ def synchronise(flight, results: list) -> SyncResult | None:
             res, ratio, expected = geometry(calib, p.X_left, (tuple(uvl[i]), (float(u[0]), float(u[1]))),
                                             (r.left.r, r.right.r), ball, True)
             r.quality = FrameQuality(r.quality.support, res, ratio, expected)
-            if not r.ok and p.residual <= config.STEREO_MAX_RESIDUAL_PX and r.quality.weak() is None:
+            if not r.ok and not bad_l[i] and p.residual <= config.STEREO_MAX_RESIDUAL_PX and r.quality.weak() is None:
                 # consistent once aligned in time: the evidence earns ok after all
                 r.status, r.message, r.verdict = "ok", None, Verdict.CONSISTENT
                 out.recovered += 1

@@ -95,6 +95,12 @@ Locate = Callable[[str], "str | None"]
 RECTIFICATION_TOL = 1e-3
 
 
+def _is_camchain(path: Path) -> bool:
+    from throwcli.io.containers.kalibr import is_camchain
+
+    return is_camchain(path)
+
+
 def load_calibration(
     path: str | Path | Sequence[str | Path],
     world_from_left: np.ndarray | None = None,
@@ -159,6 +165,10 @@ def load_calibration(
         calib = _load_bouguet(first, opts)
     elif suffix == ".json" and len(paths) == 1 and matlab.is_matlab_json(first):
         calib = _load_matlab(first, matlab.read_matlab_json(first), opts)
+    elif len(paths) == 1 and _is_camchain(first):  # Kalibr camchain.yaml (metres)
+        from throwcli.io.containers.kalibr import read_camchain
+
+        calib = build_calibration(first, **read_camchain(first))
     elif suffix in FILESTORAGE_SUFFIXES:
         calib = _load_filestorage(paths, opts)
     else:

@@ -19,10 +19,16 @@ from throwcli.camera import Camera, StereoCalibration
 ROS_MODELS = {"plumb_bob": "plumb_bob", "rational_polynomial": "rational_polynomial", "equidistant": "fisheye"}
 
 
+def _field(info, name: str):
+    # ROS 2 spells CameraInfo's arrays d k r p, ROS 1 D K R P
+    value = getattr(info, name, None)
+    return getattr(info, name.upper()) if value is None else value
+
+
 def _arrays(info):
-    K = np.asarray(info.k, dtype=np.float64).reshape(3, 3)
-    R = np.asarray(info.r, dtype=np.float64).reshape(3, 3)
-    P = np.asarray(info.p, dtype=np.float64).reshape(3, 4)
+    K = np.asarray(_field(info, "k"), dtype=np.float64).reshape(3, 3)
+    R = np.asarray(_field(info, "r"), dtype=np.float64).reshape(3, 3)
+    P = np.asarray(_field(info, "p"), dtype=np.float64).reshape(3, 4)
     return K, R, P
 
 
@@ -43,7 +49,7 @@ def camera_from_info(info, rectified: bool = False) -> Camera:
         raise ValueError(f"distortion_model {info.distortion_model!r} is not read (known: {', '.join(ROS_MODELS)})")
     if not (K[0, 0] > 0 and K[1, 1] > 0):
         raise ValueError(f"camera matrix k has fx {K[0, 0]!r}, fy {K[1, 1]!r} (must be positive)")
-    D = np.asarray(info.d, dtype=np.float64)
+    D = np.asarray(_field(info, "d"), dtype=np.float64)
     if D.size == 0:
         D = np.zeros(4 if model == "fisheye" else 5)
     return Camera(K, D, model)

@@ -11,6 +11,28 @@ _BAYER = {"bayer_rggb8": "COLOR_BayerRG2GRAY", "bayer_bggr8": "COLOR_BayerBG2GRA
 ENCODINGS = ("mono8", "mono16", "8UC1", "16UC1", "rgb8", "bgr8", "rgba8", "bgra8", *_BAYER)
 
 
+#: Bayer patterns (the first 2x2 cell, row by row)
+BAYER_PATTERNS = ("rggb", "bggr", "gbrg", "grbg")
+
+
+def bayer_to_grey(img: np.ndarray, pattern: str) -> np.ndarray:
+    """A raw Bayer mosaic (uint8 or uint16, one channel) demosaiced to grey, as ROS's
+    ``bayer_<pattern>8`` / ``16`` images are.
+
+    Raises
+    ------
+    ValueError
+        An unknown pattern, or an image that is not one channel.
+    """
+    import cv2
+
+    if pattern not in BAYER_PATTERNS:
+        raise ValueError(f"Bayer pattern {pattern!r} is not known (known: {', '.join(BAYER_PATTERNS)})")
+    if img.ndim != 2:
+        raise ValueError(f"a Bayer mosaic has one channel, got shape {img.shape}")
+    return cv2.cvtColor(np.ascontiguousarray(img), getattr(cv2, _BAYER[f"bayer_{pattern}8"]))
+
+
 def image_from_ros(msg) -> np.ndarray:
     """A ``sensor_msgs/Image`` as a grey uint8 or uint16 array.
 
@@ -37,7 +59,7 @@ def image_from_ros(msg) -> np.ndarray:
     else:
         img = rows.reshape(h, w, chans)
     if enc in _BAYER:
-        return cv2.cvtColor(np.ascontiguousarray(img[:, :, 0]), getattr(cv2, _BAYER[enc]))
+        return bayer_to_grey(img[:, :, 0], enc[6:10])
     if chans == 1:
         return np.ascontiguousarray(img[:, :, 0])
     code = {"rgb8": cv2.COLOR_RGB2GRAY, "bgr8": cv2.COLOR_BGR2GRAY, "rgba8": cv2.COLOR_RGBA2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY}[enc]

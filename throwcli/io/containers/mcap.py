@@ -11,20 +11,10 @@ from __future__ import annotations
 import struct
 from pathlib import Path
 
-import numpy as np
-
 from throwcli.errors import InputError
-from throwcli.io.containers.camerainfo import stereo_from_infos
-from throwcli.io.containers.images import (
-    header,
-    image_from_compressed,
-    image_from_ros,
-    ros_image,
-)
+from throwcli.io.containers.images import header, ros_image
 from throwcli.io.containers.recording import CameraStream, MissingExtra, Recording
-
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
-INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+from throwcli.io.containers.ros import RosCollector, choose_topics
 
 _HEADER = """std_msgs/Header header
 """
@@ -71,10 +61,6 @@ def _need():
         raise MissingExtra("containers", "mcap-ros2-support") from None
 
 
-def _stamp(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-
-
 def _topics(path: Path) -> dict[str, str]:
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
@@ -87,23 +73,6 @@ def _topics(path: Path) -> dict[str, str]:
     if summary is None:
         raise InputError(path, "MCAP file without a summary (unfinished recording?)")
     return {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values() if ch.schema_id in summary.schemas}
-
-
-def _pick(path: Path, topics: dict[str, str], given: str | None, cam: str) -> str:
-    if given is not None:
-        if topics.get(given) not in IMAGE_TYPES:
-            raise InputError(path, f"topic {given!r} is not an image topic (image topics: {', '.join(sorted(t for t, s in topics.items() if s in IMAGE_TYPES)) or 'none'})")
-        return given
-    found = [t for t, s in topics.items() if s in IMAGE_TYPES and cam in t.lower()]
-    if len(found) != 1:
-        raise InputError(path, f"{len(found)} image topics name '{cam}' ({', '.join(found) or 'none'}): choose one with --{cam}-topic")
-    return found[0]
-
-
-def _info_topic(topics: dict[str, str], image_topic: str) -> str | None:
-    ns = image_topic.rsplit("/", 1)[0]
-    infos = [t for t, s in topics.items() if s == INFO_TYPE and t.rsplit("/", 1)[0] == ns]
-    return infos[0] if len(infos) == 1 else None
 
 
 def read_mcap(path: Path, left_topic: str | None = None, right_topic: str | None = None, rectified: bool = False) -> Recording:
@@ -124,71 +93,22 @@ def read_mcap(path: Path, left_topic: str | None = None, right_topic: str | None
 
     path = Path(path)
     topics = _topics(path)
-    chosen = {"left": _pick(path, topics, left_topic, "left"), "right": _pick(path, topics, right_topic, "right")}
-    if chosen["left"] == chosen["right"]:
-        raise InputError(path, f"left and right are the same topic {chosen['left']!r}")
-    info_topics = {cam: _info_topic(topics, t) for cam, t in chosen.items()}
-    by_topic = {t: cam for cam, t in chosen.items()}
-    by_info = {t: cam for cam, t in info_topics.items() if t is not None}
-    streams = {cam: CameraStream() for cam in chosen}
-    infos: dict[str, object] = {}
-    rois: dict[str, dict[int, tuple[int, int]]] = {cam: {} for cam in chosen}
-    raw: dict[str, list[tuple[int, np.ndarray]]] = {cam: [] for cam in chosen}
+    col = RosCollector(path, *choose_topics(path, topics, left_topic, right_topic))
     try:
         fh = path.open("rb")
     except OSError as exc:
         raise InputError(path, f"cannot read the file ({exc.strerror or exc})") from None
     try:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for schema, channel, _, msg in reader.iter_decoded_messages(topics=list(by_topic) + list(by_info)):
-            topic = channel.topic
-            if topic in by_info:
-                cam = by_info[topic]
-                infos.setdefault(cam, msg)
-                if int(msg.roi.width) > 0 and int(msg.roi.height) > 0:
-                    rois[cam][_stamp(msg)] = (int(msg.roi.x_offset), int(msg.roi.y_offset))
-                continue
-            cam = by_topic[topic]
-            try:
-                img = image_from_compressed(msg) if schema.name.endswith("CompressedImage") else image_from_ros(msg)
-            except ValueError as exc:
-                raise InputError(path, str(exc), f"topic {topic} stamp {_stamp(msg)} ns") from None
-            raw[cam].append((_stamp(msg), img))
+        for schema, channel, _, msg in reader.iter_decoded_messages(topics=col.topics):
+            col.add(channel.topic, schema.name, msg)
     except InputError:
         raise
     except (McapError, ValueError, EOFError, struct.error, IndexError) as exc:  # damaged chunks, bad CDR
         raise InputError(path, f"cannot read the messages ({type(exc).__name__}: {exc})") from None
     finally:
         fh.close()
-    for cam, items in raw.items():
-        if len(items) < 2:
-            raise InputError(path, f"topic {chosen[cam]!r} has {len(items)} image messages (at least 2 needed)")
-        items.sort(key=lambda x: x[0])
-    # seconds from the first left stamp, the difference taken in integer ns (a float of a
-    # Unix time in seconds keeps only ~0.2 us)
-    t_ref = raw["left"][0][0]
-    for cam, items in raw.items():
-        st = np.array([s for s, _ in items], dtype=np.int64)
-        if np.any(np.diff(st) <= 0):
-            k = int(np.flatnonzero(np.diff(st) <= 0)[0]) + 1
-            raise InputError(path, f"two images with the same header stamp {st[k]} ns", f"topic {chosen[cam]}")
-        s = streams[cam]
-        s.times = [float(v) / 1e9 for v in (st - t_ref)]
-        s.images = [img for _, img in items]
-        if rois[cam]:
-            missing = [int(v) for v in st if int(v) not in rois[cam]]
-            if missing:
-                raise InputError(path, f"no CameraInfo roi with the stamp of image {missing[0]} ns (cropped stream)", f"topic {chosen[cam]}")
-            s.offsets = [rois[cam][int(v)] for v in st]
-    rec = Recording(path, streams["left"], streams["right"])
-    if any(img.dtype == np.uint16 for s in streams.values() for img in s.images[:1]):
-        rec.bit_depth = 16
-    if "left" in infos and "right" in infos:
-        try:
-            rec.calibration = stereo_from_infos(infos["left"], infos["right"], rectified)
-        except ValueError as exc:
-            rec.warnings.append(f"{path}: CameraInfo not used ({exc})")
-    return rec
+    return col.finish(rectified)
 
 
 def write_mcap(path: Path, left: CameraStream, right: CameraStream, infos: tuple[dict, dict] | None = None,

@@ -10,18 +10,10 @@ import numpy as np
 
 from throwcli.camera import StereoCalibration
 from throwcli.errors import InputError
+from throwcli.io.containers.extra import MissingExtra  # noqa: F401 (re-exported)
 from throwcli.io.timestamps import write_timestamps
 
 _CAMERAS = ("left", "right")
-
-
-class MissingExtra(ImportError):
-    """A reader's optional package is not installed; ``extra`` names the pip extra."""
-
-    def __init__(self, extra: str, package: str):
-        super().__init__(f"reading this needs the optional package {package!r}: pip install 'throwcli[{extra}]'")
-        self.extra = extra
-        self.package = package
 
 
 @dataclass
@@ -34,6 +26,10 @@ class CameraStream:
     offsets: list[tuple[int, int]] | None = None
     #: the constant rate that replaced quantised container times (None: the times as read)
     clock_fps: float | None = None
+    #: the container's time base, s, where the constant rate replaced its times
+    time_quantum: float | None = None
+    #: significant bits of uint16 frames (None: 8-bit)
+    bit_depth: int | None = None
 
 
 @dataclass
