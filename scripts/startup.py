@@ -8,9 +8,12 @@ over ``--runs`` runs:
 * ``python -c pass`` (the interpreter and site, incl. every .pth file) and ``throwcli --version``;
 * ``python -X importtime`` of ``throwcli.cli.app``: the modules that take longest;
 * the phases of a warm ``throwcli detect`` on a 3-frame flight, timed inside one fresh
-  process: importing the detection modules, ``load_flight``, the first ``detect_flight``
-  (Numba loading its cache and dispatching every kernel for the first time) and a second
-  one on the same flight (the frames alone), writing tracks.csv;
+  process: importing the detection modules, initialising Numba's CPU target (its typing and
+  lowering registries, which the first dispatch of any kernel, cached or not, pays),
+  ``load_flight`` (its lens check is the first kernel call), the first ``detect_flight``
+  (Numba loading each kernel's cache and dispatching it for the first time) and a second
+  one on the same flight (the frames alone), writing tracks.csv; and how many jitted
+  functions the call loaded (each one a cache index and object code to read and link);
 * the wall time of ``throwcli detect`` on that flight.
 
 The 3-frame flight is simulated (``throwcli simulate --max-frames 3``) unless ``--flight``
@@ -31,7 +34,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-THROWCLI = [sys.executable, "-m", "throwcli"]
+#: The command as a user runs it: the console script beside this interpreter (``-m`` without one).
+_SCRIPT = Path(sys.executable).with_name("throwcli")
+THROWCLI = [str(_SCRIPT)] if _SCRIPT.is_file() else [sys.executable, "-m", "throwcli"]
 
 #: Timed inside one fresh process: each phase of a detect call on FLIGHT (printed as JSON).
 PHASES = r"""
@@ -49,6 +54,10 @@ from throwcli.io.atomic import write_csv
 from throwcli.io.flight import load_flight
 t["import throwcli.detect (stages, cv2)"] = time.perf_counter() - t0
 t0 = time.perf_counter()
+from numba.core.registry import cpu_target
+cpu_target.typing_context.refresh(); cpu_target.target_context.refresh()
+t["Numba CPU target init (registries)"] = time.perf_counter() - t0
+t0 = time.perf_counter()
 fl = load_flight(sys.argv[1])
 t["load_flight"] = time.perf_counter() - t0
 t0 = time.perf_counter()
@@ -61,6 +70,14 @@ t0 = time.perf_counter()
 write_csv(r.tracks, sys.argv[2])
 t["write tracks.csv"] = time.perf_counter() - t0
 t["frames"] = len(fl.frames)
+from numba.core.dispatcher import Dispatcher
+seen = set()
+for name, mod in list(sys.modules.items()):
+    if name.startswith("throwcli") and mod is not None:
+        for v in vars(mod).values():
+            if isinstance(v, Dispatcher) and id(v) not in seen and v.overloads:
+                seen.add(id(v))
+t["jitted"] = len(seen)
 print(json.dumps(t))
 """
 
@@ -116,8 +133,10 @@ def main(argv=None) -> int:
                            capture_output=True, text=True, env=env, check=True)
         phases.append(json.loads(r.stdout.strip().splitlines()[-1]))
     n_frames = phases[0].pop("frames")
+    jitted = phases[0].pop("jitted")
     for p in phases[1:]:
         p.pop("frames")
+        p.pop("jitted")
     for key in phases[0]:
         rows.append((f"phase: {key}", statistics.median(p[key] for p in phases)))
     rows.append((f"throwcli detect ({n_frames} frames)",
@@ -133,8 +152,10 @@ def main(argv=None) -> int:
             w.writerow([what, f"{s:.4f}"])
         for name, s in imports:
             w.writerow([f"import {name} (cumulative)", f"{s:.4f}"])
+        w.writerow(["module-level jitted functions dispatched", jitted])
     md = ["| what | seconds (median of %d) |" % a.runs, "|---|---:|"]
     md += [f"| {what} | {s:.3f} |" for what, s in rows]
+    md += ["", f"Module-level jitted functions the call dispatched (each loaded from the cache): {jitted}."]
     md += ["", "| module imported by `throwcli.cli.app` | cumulative s |", "|---|---:|"]
     md += [f"| `{name}` | {s:.3f} |" for name, s in imports]
     (a.out / "startup.md").write_text("\n".join(md) + "\n")

@@ -122,6 +122,62 @@ def test_batch_cli_two_flights_and_a_broken_one(lab, tmp_path, monkeypatch):
         assert (ref / name / "prediction_errors.csv").exists()
 
 
+def test_workers_use_the_database_the_batch_checked(lab, tmp_path):
+    """The database is read once, by the batch's own process: the workers get that copy, so a
+    file changed after the check changes nothing (and the digest in run.json is what was used)."""
+    db = tmp_path / "reference_db.csv"
+    shutil.copy(lab / "flights" / "reference_db.csv", db)
+    names = ["flight_000", "flight_001"]
+    ref = run_batch(_request(lab, tmp_path / "ref", names, db=db))
+    assert ref.exit_code == 0
+
+    def spoil(_n):  # after the check, before any flight
+        db.write_text("trajectory,index,t,x,y,z\n")
+
+    res = run_batch(_request(lab, tmp_path / "b", names, db=db, jobs=2), on_start=spoil)
+    assert [o.status for o in res.outcomes] == ["ok", "ok"], [o.reason for o in res.outcomes]
+    for n in names:
+        for f in ("predictions.csv", "matches.csv", "intercept.csv", "prediction_errors.csv"):
+            assert (tmp_path / "b" / n / f).read_bytes() == (tmp_path / "ref" / n / f).read_bytes(), (n, f)
+
+
+def test_workers_do_not_run_the_main_script_again(lab, tmp_path):
+    """A batch started from a script file (the console script is one): its workers do not run
+    that script again (multiprocessing would, as __mp_main__, importing the whole CLI into each)."""
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    script = tmp_path / "main_script.py"
+    script.write_text(
+        "import os\n"
+        "from pathlib import Path\n"
+        "(Path(os.environ['MARKS']) / str(os.getpid())).touch()\n"
+        "if __name__ == '__main__':\n"
+        "    import sys\n"
+        "    from throwcli.batch.run import BatchRequest, run_batch\n"
+        "    res = run_batch(BatchRequest(inputs=sys.argv[2:4], out=Path(sys.argv[1]), db=Path(sys.argv[4]), jobs=2, warm=False))\n"
+        "    sys.exit(res.exit_code)\n")
+    import subprocess
+
+    flights = [str(lab / "flights" / n) for n in ("flight_000", "flight_001")]
+    r = subprocess.run([sys.executable, str(script), str(tmp_path / "b"), *flights, str(lab / "flights" / "reference_db.csv")],
+                       env=dict(os.environ, MARKS=str(marks)), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert len(list(marks.iterdir())) == 1, sorted(p.name for p in marks.iterdir())  # the batch's own process only
+
+
+def test_the_command_starts_the_workers_server_early_only_for_a_local_batch():
+    from throwcli.cli.app import batch_uses_workers
+
+    many = len(os.sched_getaffinity(0)) > 1
+    assert batch_uses_workers(["batch", "flights"]) is many
+    assert batch_uses_workers(["-q", "--threads", "2", "batch", "flights", "--jobs", "2"])
+    assert batch_uses_workers(["batch", "flights", "--jobs=3"])
+    for argv in (["batch", "flights", "--jobs", "1"], ["batch", "flights", "--dask"], ["batch", "f", "--dask=tcp://h:1"],
+                 ["batch", "f", "--scheduler", "h:1"], ["batch", "--help"], ["detect", "batch"], ["-V"], [],
+                 ["batch", "f", "--jobs", "x"]):
+        assert not batch_uses_workers(argv), argv
+
+
 def test_summary_columns(lab, tmp_path):
     out = tmp_path / "b"
     res = run_batch(_request(lab, out, ["flight_000"], jobs=1))

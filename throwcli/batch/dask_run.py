@@ -26,7 +26,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from throwcli.batch.flight import FlightJob, FlightOutcome, process_flight, read_payload
+from throwcli.batch.flight import FlightJob, FlightOutcome, preload_database, process_flight, read_payload
 from throwcli.batch.pool import WORKER_ENV, Warmup, warm_command
 from throwcli.errors import ParameterError
 
@@ -34,6 +34,8 @@ from throwcli.errors import ParameterError
 EXTRA = "throwcli[dask]"
 
 
+#: Dask settings of the embedded LocalCluster (an existing cluster keeps its own).
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False}
 #: seconds to wait for a given scheduler before the batch gives up (exit 2)
 DASK_CONNECT_TIMEOUT_S = 10
 
@@ -108,10 +110,16 @@ def _make_plugin(job: FlightJob | None, remote: bool):
     return ThrowcliWorkerPlugin(job, remote)
 
 
-def dask_task(job: FlightJob) -> FlightOutcome:
-    """One flight on a Dask worker: analysed into a local temporary folder, files returned as bytes."""
+def dask_task(job: FlightJob, databases: dict | None = None) -> FlightOutcome:
+    """One flight on a Dask worker: analysed into a local temporary folder, files returned as bytes.
+
+    ``databases``: loaded by the client (:func:`throwcli.batch.flight.preload_database`),
+    scattered to every worker once.
+    """
     import numba
 
+    for key, db in (databases or {}).items():
+        preload_database(key, db)
     numba.set_num_threads(1)  # per thread: the task runs in the worker's executor thread
     with tempfile.TemporaryDirectory(prefix="throwcli-batch-") as tmp:
         outcome = process_flight(job, Path(tmp))
@@ -119,7 +127,7 @@ def dask_task(job: FlightJob) -> FlightOutcome:
 
 
 def run_dask(jobs: list[FlightJob], address: str | None, workers: int, new_stage: Callable[[FlightJob], Path],
-             done: Callable[[FlightJob, Path, FlightOutcome], None], warm: bool = True) -> None:
+             done: Callable[[FlightJob, Path, FlightOutcome], None], warm: bool = True, databases: dict | None = None) -> None:
     """Analyse ``jobs`` on Dask; ``done`` is called in this process per flight, as they finish.
 
     Parameters
@@ -134,10 +142,13 @@ def run_dask(jobs: list[FlightJob], address: str | None, workers: int, new_stage
     warm : bool
         Warm the JIT cache first (locally before the embedded cluster starts; once per node
         of a remote cluster).
+    databases : dict, optional
+        As :meth:`throwcli.batch.pool.LocalPool.run`: scattered to every worker once.
     """
     require_dask()
     import logging
 
+    import dask
     from distributed import Client, LocalCluster, as_completed
 
     if not jobs:
@@ -147,8 +158,12 @@ def run_dask(jobs: list[FlightJob], address: str | None, workers: int, new_stage
     futures = []
     try:
         if address is None:
-            cluster = LocalCluster(n_workers=max(1, min(int(workers), len(jobs))), threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR, env=dict(WORKER_ENV))
+            # no dashboard, so no use for the workers' statistical profiler (a thread sampling
+            # every task's stack every 10 ms): off, on the cluster this process starts only
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                cluster = LocalCluster(n_workers=max(1, min(int(workers), len(jobs))), threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR,
+                                       env=dict(WORKER_ENV, DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False"))
             client = Client(cluster)
         else:
             try:
@@ -159,8 +174,9 @@ def run_dask(jobs: list[FlightJob], address: str | None, workers: int, new_stage
             warmup.finish()
             client.register_plugin(_make_plugin(jobs[0] if warm else None, remote=address is not None))
             by_key = {}
+            shipped = client.scatter([databases], broadcast=True)[0] if databases else None
             for job in jobs:
-                fut = client.submit(dask_task, job, pure=False, key=f"throwcli-batch-{job.name}-{os.urandom(4).hex()}")
+                fut = client.submit(dask_task, job, shipped, pure=False, key=f"throwcli-batch-{job.name}-{os.urandom(4).hex()}")
                 by_key[fut.key] = job
                 futures.append(fut)
             for fut in as_completed(futures):

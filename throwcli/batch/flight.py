@@ -19,11 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from throwcli import config
-from throwcli.config import DetectParams, PredictParams
+from throwcli.config import DetectParams
 from throwcli.errors import InputError, ParameterError
 from throwcli.io.atomic import write_csv
 from throwcli.io.provenance import file_digest, run_record, same_run, write_run_json
-from throwcli.predict.inputs import flight_fps
+from throwcli.predict.inputs import flight_fps, predict_params
 
 #: The verb recorded in every flight's run.json.
 COMMAND = "batch"
@@ -148,34 +148,40 @@ class FlightOutcome:
     inputs: list[dict] = field(default_factory=list)
 
 
-#: A worker's databases already loaded: (path, size, sha256, fps, resample) -> ReferenceDB.
+#: A worker's databases already loaded: :func:`database_key` -> ReferenceDB.
 _DB_CACHE: dict = {}
+
+
+def database_key(db: str | None, digest: dict | None, fps: float, resample: str) -> tuple:
+    """What identifies a loaded database: its path, the bytes it had (size, SHA-256), the rate and resampling."""
+    d = digest or {}
+    return (db, d.get("size"), d.get("sha256"), float(fps), resample)
+
+
+def preload_database(key: tuple, db) -> None:
+    """Give this process a database already loaded elsewhere (the batch's own process, which
+    checked it), so that its flights do not read and repair the file again.
+
+    Parameters
+    ----------
+    key : tuple
+        :func:`database_key` of what ``db`` was loaded from and at.
+    db : ReferenceDB
+        Exactly what ``load_database(path, fps, resample)`` returns for that key.
+    """
+    _DB_CACHE[key] = db
 
 
 def _database(job: FlightJob, fps: float):
     from throwcli.io.database import load_database
 
-    d = job.db_digest or {}
-    key = (job.db, d.get("size"), d.get("sha256"), float(fps), job.options.resample)
+    key = database_key(job.db, job.db_digest, fps, job.options.resample)
     db = _DB_CACHE.get(key)
     if db is None:
         if len(_DB_CACHE) >= 8:  # flights at many frame rates: keep a few
             _DB_CACHE.pop(next(iter(_DB_CACHE)))
         db = _DB_CACHE[key] = load_database(job.db, fps=fps, resample=job.options.resample)
     return db
-
-
-def _predict_params(options: dict, settings, toml: Path) -> PredictParams:
-    """The options with the flight's catch zone where they give none (as ``predict`` picks it)."""
-    opts = {k: v for k, v in options.items() if k not in ("catch_centre", "catch_radius")}
-    centre, radius = options.get("catch_centre"), options.get("catch_radius")
-    try:
-        return PredictParams(**opts, catch_centre=tuple(centre) if centre is not None else (settings.catch_centre or config.CATCH_ZONE_CENTRE),
-                             catch_radius=radius if radius is not None else (settings.catch_radius or config.CATCH_ZONE_RADIUS)).validate()
-    except ParameterError as exc:
-        if exc.param in ("catch_centre", "catch_radius") and (centre is None or radius is None):
-            raise InputError(toml, exc.problem, where=f"key catch_zone.{exc.param.removeprefix('catch_')}") from None
-        raise
 
 
 def _summary_figures(result) -> dict:
@@ -308,7 +314,7 @@ def _predict(job: FlightJob, fl, stage: Path, warnings: list[str]) -> dict:
 
     toml = fl.path / "flight.toml"
     rate = flight_fps(fl.settings, toml)
-    params = _predict_params(job.options.predict, fl.settings, toml)
+    params = predict_params(job.options.predict, fl.settings, toml)
     obs = load_observation(stage / "tracks.csv", rate)
     warnings += list(obs.warnings)
     ref = _database(job, obs.fps)

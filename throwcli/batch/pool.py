@@ -1,11 +1,19 @@
-"""Worker processes of a local batch: ``spawn``-started, one Numba thread each, JIT cache warmed first.
+"""Worker processes of a local batch: ``forkserver``-started, one Numba thread each, JIT cache warmed first.
 
-The OpenMP threading layer is not fork-safe, so workers are started with the ``spawn`` method;
-each gets ``NUMBA_NUM_THREADS=1`` (and one OpenMP/BLAS thread) in its environment from the
-moment it starts, before anything imports Numba, so that ``N`` workers use ``N`` cores
-(:func:`worker_environment`). Before they take work, one throwaway subprocess compiles or
-loads every kernel a flight needs (:func:`warm_cache`), so that the workers do not all compile
-at once and race to write the same cache files.
+The OpenMP threading layer is not fork-safe, so workers are never forked from this process:
+they are started with the ``forkserver`` method (``spawn`` where there is none, or where
+another forkserver already runs in this process). The server is a fresh process that
+imports what a flight needs and initialises Numba's CPU target once, starting no thread
+(:mod:`throwcli.batch.preload`); each worker is forked from it with all of that in place
+and starts its own single Numba thread. Server and workers get ``NUMBA_NUM_THREADS=1`` (and
+one OpenMP/BLAS thread) in their environment before anything imports Numba, so that ``N``
+workers use ``N`` cores (:func:`worker_environment`). Before they take work, one throwaway
+subprocess compiles or loads every kernel a flight needs (:class:`Warmup`), so that the
+workers do not all compile at once and race to write the same cache files; the server
+imports meanwhile, and this process checks the inputs and the database.
+
+The database this process loaded for its check travels to each worker once (a message
+before its first flight), so no worker reads and repairs the file again.
 
 Each worker takes one flight at a time over a pipe and writes it into a staging folder the
 parent made; the parent moves it into place (:mod:`throwcli.batch.commit`). A worker that
@@ -20,18 +28,24 @@ import os
 import signal
 import subprocess
 import sys
+import types
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from multiprocessing.connection import wait
 from pathlib import Path
 
-from throwcli.batch.flight import FlightJob, FlightOutcome, process_flight
+from throwcli.batch.flight import FlightJob, FlightOutcome, preload_database, process_flight
 
 #: Environment of every worker: one Numba, OpenMP and BLAS thread (the batch runs one flight per core).
 WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: Seconds the warm-up subprocess may take (a cold cache compiles every kernel: about a minute).
 WARM_TIMEOUT_S = 900.0
+#: What the forkserver imports before it forks the first worker.
+FORKSERVER_PRELOAD = ["throwcli.batch.forkserver_preload"]
+#: The forkserver this module started (its pid), if any: one started by someone else has
+#: another environment and other modules, and is not used.
+_forkserver_pid: list[int | None] = [None]
 
 
 @contextmanager
@@ -149,29 +163,21 @@ class Warmup:
 
 
 def _prepare_worker() -> None:
-    """Import what a flight needs and start Numba's CPU target (about a second), while the warm-up runs."""
+    """Imports and Numba's CPU target (done already in a worker forked from the server), one Numba thread."""
+    from throwcli.batch.preload import prepare
+
+    prepare()
     import numba
 
-    numba.set_num_threads(1)
-    import pandas  # noqa: F401 - imported for its cost, before the first flight
-
-    import throwcli.detect.flight
-    import throwcli.io.database
-    import throwcli.io.tracks
-    import throwcli.predict.progressive
-    import throwcli.predict.tables  # noqa: F401
-
-    # the first compilation of anything initialises the target (registries, scipy's BLAS);
-    # a trivial uncached function does it without touching the cache the warm-up writes
-    numba.njit(cache=False)(_nothing)()
-
-
-def _nothing() -> int:
-    return 0
+    numba.set_num_threads(1)  # starts this worker's threading layer (after the fork)
 
 
 def _worker_main(conn) -> None:
-    """A worker: take (job, stage) from the pipe, send the outcome back, until told to stop."""
+    """A worker: take (job, stage) from the pipe, send the outcome back, until told to stop.
+
+    A ``("databases", {key: ReferenceDB})`` message gives it the databases the batch's
+    process loaded (:func:`throwcli.batch.flight.preload_database`).
+    """
     # Ctrl-C reaches the whole process group: the parent alone handles it and ends the workers
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
@@ -183,6 +189,10 @@ def _worker_main(conn) -> None:
             return  # the parent is gone
         if msg is None:
             return
+        if msg[0] == "databases":
+            for key, db in msg[1].items():
+                preload_database(key, db)
+            continue
         job, stage = msg
         outcome = process_flight(job, Path(stage))
         try:
@@ -191,13 +201,79 @@ def _worker_main(conn) -> None:
             return
 
 
+@contextmanager
+def _plain_main() -> Iterator[None]:
+    """No main module for the workers to import while they are started.
+
+    ``multiprocessing`` has each new process run the parent's main script again (as
+    ``__mp_main__``) when the parent was started from a file, e.g. the ``throwcli`` console
+    script, which imports the whole CLI (Typer, rich, every command) into every worker for
+    nothing: a worker's code lives in this module. A main module started with ``-m`` is not
+    re-run; nor is a stand-in without a file, which this puts in place for the moment of
+    the start.
+    """
+    main = sys.modules.get("__main__")
+    if main is None or getattr(main, "__spec__", None) is not None or getattr(main, "__file__", None) is None:
+        yield
+        return
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
+
+
+def _context():
+    """``forkserver`` (started here, with :data:`FORKSERVER_PRELOAD`, the first time), else ``spawn``."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    if server is None or not hasattr(server, "_forkserver_pid"):  # pragma: no cover - another multiprocessing
+        return mp.get_context("spawn")
+    running = server._forkserver_pid
+    if running is not None and running != _forkserver_pid[0]:
+        return mp.get_context("spawn")  # someone else's server: other modules, another environment
+    ctx = mp.get_context("forkserver")
+    if running is None:
+        ctx.set_forkserver_preload(FORKSERVER_PRELOAD)
+        with worker_environment(), _plain_main():
+            server.ensure_running()  # starts the server; it imports while this process goes on
+        _forkserver_pid[0] = server._forkserver_pid
+    return ctx
+
+
+def start_server() -> None:
+    """Start the forkserver now, so that it imports while this process is still starting.
+
+    Called by the ``throwcli`` command as soon as it sees a ``batch`` that will use worker
+    processes, before it imports its own modules: the server's imports (the longest part of
+    a batch's start-up) then overlap the command's. The pool uses the running server.
+    """
+    try:
+        _context()
+    except (OSError, ValueError, RuntimeError):  # pragma: no cover - the pool tries again (or spawns)
+        pass
+
+
 class _Worker:
-    def __init__(self, ctx):
+    def __init__(self, ctx, databases: dict | None = None):
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child,), daemon=True, name="throwcli-batch-worker")
-        self.proc.start()
+        with worker_environment(), _plain_main():
+            self.proc.start()
+        if ctx.get_start_method() == "forkserver":  # (re)started by this module, in the workers' environment
+            from multiprocessing import forkserver
+
+            _forkserver_pid[0] = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
         child.close()
         self.job: tuple[FlightJob, Path] | None = None
+        if databases:
+            try:
+                self.conn.send(("databases", databases))
+            except OSError:  # it died at once: the first job's wait reports it
+                pass
 
     def stop(self, timeout: float = 2.0) -> None:
         if self.conn.closed:
@@ -224,14 +300,17 @@ def _died(job: FlightJob, proc) -> FlightOutcome:
 
 
 def run_inline(jobs: list[FlightJob], new_stage: Callable[[FlightJob], Path],
-               done: Callable[[FlightJob, Path, FlightOutcome], None]) -> None:
+               done: Callable[[FlightJob, Path, FlightOutcome], None], databases: dict | None = None) -> None:
     """``--jobs 1``: the flights one after another in this process, with one Numba thread.
 
     No worker to start and no cache to share, so no warm-up; the outputs are the same as a
-    pool's (the same :func:`~throwcli.batch.flight.process_flight`).
+    pool's (the same :func:`~throwcli.batch.flight.process_flight`). ``databases``: as
+    :meth:`LocalPool.run`.
     """
     import numba
 
+    for key, db in (databases or {}).items():
+        preload_database(key, db)
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
@@ -259,15 +338,18 @@ class LocalPool:
     """
 
     def __init__(self, workers: int, first: FlightJob | None):
-        self.ctx = mp.get_context("spawn")
+        self.ctx = None
         self.n = max(1, int(workers))
         self.warmup = Warmup(first)
         self.pool: list[_Worker] = []
+        self.databases: dict = {}
 
     def __enter__(self) -> LocalPool:
         self.warmup.start()
-        with worker_environment():
-            # the workers start (and import) while the warm-up compiles
+        # the forkserver imports while the warm-up compiles and the caller checks its inputs;
+        # without one, the spawned workers start (and import) now, for the same reason
+        self.ctx = _context()
+        if self.ctx.get_start_method() != "forkserver":
             self.pool = [_Worker(self.ctx) for _ in range(self.n)]
         return self
 
@@ -284,18 +366,34 @@ class LocalPool:
 
     def _replace(self, i: int) -> _Worker:
         self.pool[i].stop()
-        with worker_environment():
-            self.pool[i] = _Worker(self.ctx)
+        self.pool[i] = _Worker(self.ctx, self.databases)
         return self.pool[i]
 
     def run(self, jobs: list[FlightJob], new_stage: Callable[[FlightJob], Path],
-            done: Callable[[FlightJob, Path, FlightOutcome], None]) -> None:
+            done: Callable[[FlightJob, Path, FlightOutcome], None], databases: dict | None = None) -> None:
         """Analyse ``jobs``, one at a time per worker; ``done`` is called per flight as it finishes.
 
         A worker that dies loses the flight it held (reported through ``done`` as an
         ``error``) and is replaced.
+
+        Parameters
+        ----------
+        jobs, new_stage, done
+            As :func:`run_local`.
+        databases : dict, optional
+            :func:`throwcli.batch.flight.database_key` -> ReferenceDB loaded by this process:
+            sent to every worker once, before its first flight.
         """
+        self.databases = dict(databases or {})
         self.warmup.finish()
+        if not self.pool:  # forked from the server now that it has imported (and the cache is warm)
+            self.pool = [_Worker(self.ctx, self.databases) for _ in range(self.n)]
+        elif self.databases:
+            for w in self.pool:
+                try:
+                    w.conn.send(("databases", self.databases))
+                except OSError:
+                    pass
         pool = self.pool
         queue = deque(jobs)
         while queue or any(w.job is not None for w in pool):

@@ -113,8 +113,30 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def check_database(db: Path) -> dict:
+def check_database(db: Path, resample: str | None = None) -> dict:
     """Read the database once before the work (a bad one would fail every flight); its digest.
+
+    See :func:`load_checked_database` (this is its first half).
+    """
+    return load_checked_database(db, resample)[0]
+
+
+def load_checked_database(db: Path, resample: str | None = None):
+    """The database's digest and the database, loaded at its own rate, as a check before the work.
+
+    Parameters
+    ----------
+    db : Path
+    resample : str, optional
+        The batch's resampling of trajectories recorded at another rate.
+
+    Returns
+    -------
+    digest : dict
+        :func:`throwcli.io.provenance.file_digest` of the file, taken before it is read.
+    ref : ReferenceDB
+        ``load_database(db, resample=resample)``: at the database's own (median) rate, which is
+        what ``load_database(db, fps=ref.fps, resample=resample)`` gives for flights at that rate.
 
     Raises
     ------
@@ -125,8 +147,21 @@ def check_database(db: Path) -> dict:
 
     if not db.is_file():
         raise InputError(db, "no such file" if not db.exists() else "is not a file")
-    load_database(db)
-    return file_digest(db)
+    digest = file_digest(db)
+    return digest, load_database(db, resample=resample)
+
+
+def shipped_databases(request: BatchRequest, db: Path | None, digest: dict | None, ref) -> dict:
+    """The databases the workers get from this process instead of reading the file again.
+
+    One entry, keyed as :func:`throwcli.batch.flight.database_key` for flights at the
+    database's own rate (a flight at another rate loads its resampled copy itself).
+    """
+    if db is None or ref is None or ref.fps is None:
+        return {}
+    from throwcli.batch.flight import database_key
+
+    return {database_key(str(db), digest, ref.fps, request.options.resample): ref}
 
 
 def resolve_inputs(request: BatchRequest) -> tuple[list[Path], list[str], Path | None]:
@@ -163,7 +198,7 @@ def plan(request: BatchRequest) -> tuple[list[FlightJob], list[str]]:
     warnings : list of str
     """
     flights, warnings, db = resolve_inputs(request)
-    return make_jobs(request, flights, db, check_database(db) if db is not None else None), warnings
+    return make_jobs(request, flights, db, check_database(db, request.options.resample) if db is not None else None), warnings
 
 
 def run_batch(request: BatchRequest, on_outcome: Callable[[FlightOutcome], None] | None = None,
@@ -202,7 +237,9 @@ def run_batch(request: BatchRequest, on_outcome: Callable[[FlightOutcome], None]
         first = make_jobs(request, flights[:1], db, None)[0]
         pool = LocalPool(workers, first if request.warm else None)
     with pool if pool is not None else nullcontext():
-        jobs = make_jobs(request, flights, db, check_database(db) if db is not None else None)
+        digest, ref = load_checked_database(db, request.options.resample) if db is not None else (None, None)
+        jobs = make_jobs(request, flights, db, digest)
+        databases = shipped_databases(request, db, digest, ref)
         out.mkdir(parents=True, exist_ok=True)
         clean_stale(out)
         outcomes = {j.name: pending(j.name, j.flight) for j in jobs}
@@ -242,13 +279,13 @@ def run_batch(request: BatchRequest, on_outcome: Callable[[FlightOutcome], None]
             if request.dask:
                 from throwcli.batch.dask_run import run_dask
 
-                run_dask(jobs, request.dask_address, workers, new_stage, done, warm=request.warm)
+                run_dask(jobs, request.dask_address, workers, new_stage, done, warm=request.warm, databases=databases)
             elif pool is not None:
-                pool.run(jobs, new_stage, done)
+                pool.run(jobs, new_stage, done, databases=databases)
             else:
                 from throwcli.batch.pool import run_inline
 
-                run_inline(jobs, new_stage, done)
+                run_inline(jobs, new_stage, done, databases=databases)
         except BaseException:
             if pool is not None:
                 pool.close(hurry=True)  # no worker may write into a staging folder any more

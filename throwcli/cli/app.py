@@ -30,12 +30,44 @@ def _interrupted_while_starting(signum, frame) -> None:
     os._exit(128 + signum)
 
 
+def batch_uses_workers(argv: list[str]) -> bool:
+    """Whether ``argv`` (without the program) is a ``batch`` that will start local worker processes.
+
+    True for ``[root options] batch ...`` without ``--dask``/``--scheduler``, ``--jobs 1``
+    or ``-h``/``--help``, and with ``--jobs`` above 1 or more than one core to use by
+    default. A guess from the words alone: wrong only in costing (or saving) the early start
+    of the workers' server (:func:`throwcli.batch.pool.start_server`), never in what runs.
+    """
+    i = 0
+    while i < len(argv) and argv[i].startswith("-"):
+        i += 2 if argv[i] == "--threads" else 1  # the root's only option with a value
+    if i >= len(argv) or argv[i] != "batch":
+        return False
+    rest = argv[i + 1:]
+    if any(a in ("-h", "--help", "--dask", "--scheduler") or a.startswith(("--dask=", "--scheduler=")) for a in rest):
+        return False
+    for j, a in enumerate(rest):
+        value = a.split("=", 1)[1] if a.startswith("--jobs=") else (rest[j + 1] if a == "--jobs" and j + 1 < len(rest) else None)
+        if value is not None:
+            return value.strip() not in ("0", "1") and value.strip().isdigit()
+    try:
+        return len(os.sched_getaffinity(0)) > 1
+    except (AttributeError, OSError):
+        return (os.cpu_count() or 1) > 1
+
+
 # the imports below take most of a second; a signal meanwhile gets the same line and code
 # as one during the work (main() installs the full handlers)
 if _started_as_the_cli():
     for _sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(_sig) != signal.SIG_IGN:  # ignored by the parent (a background job): kept so
             signal.signal(_sig, _interrupted_while_starting)
+    if batch_uses_workers(sys.argv[1:]):
+        # the workers' server imports (the longest part of a batch's start-up) while this
+        # process imports the CLI and checks the inputs
+        from throwcli.batch.pool import start_server
+
+        start_server()
 
 import typer  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402

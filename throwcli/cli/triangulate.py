@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 
 from throwcli import config
@@ -14,6 +14,9 @@ from throwcli.cli.base import (choice, choice_option, claim_output, console, gua
                                quiet_option, stdin_path, summary_to_stderr, threads_option, verbose_option)
 from throwcli.errors import InputError, UsageError
 from throwcli.io.atomic import write_csv, write_csv_stream
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: pixels may lie outside the image (with a warning) by at most this fraction of its width
 #: and height: circle centres of a ball cut by the frame edge and synthetic points do, but
@@ -52,6 +55,8 @@ def parse_world_from_left(text: str | None) -> np.ndarray | None:
 
     if text is None:
         return None
+    import numpy as np  # here, not at the top: `throwcli --version` and --help do not import NumPy
+
     parts = [v.strip() for v in text.split(",")]
     try:
         W = np.array([float(v) for v in parts], dtype=np.float64)
@@ -92,6 +97,8 @@ def check_pixels(path: Path, df, image_size: tuple[int, int]) -> list[str]:
     if len(df) == 0:
         raise InputError(path, "no pixel rows (only a header)")
     w, h = image_size
+    import numpy as np
+
     lines = df.attrs.get("lines") or tuple(range(2, len(df) + 2))
     outside = np.zeros(len(df), dtype=bool)
     for cu, cv in _COLUMNS:
@@ -133,6 +140,8 @@ def triangulate_cmd(
     warning line; a pixel more than one image width or height beyond an edge is an error
     (exit 3). With --out - the CSV goes to standard output and the summary to stderr.
     """
+    import numpy as np
+
     from throwcli.io.calibration import load_calibration
     from throwcli.io.table import read_numeric_csv
     from throwcli.stages.stereo import triangulate

@@ -372,6 +372,8 @@ def _load_clean(path: Path, strict: bool):
             where[name] = []
             names.append(name)
         where[name].append(i)
+    # the stamps as written, for repairs that quote them: stripped once, not per trajectory
+    t_text = None if tt is None else df["t"].astype(str).str.strip().to_numpy(dtype=object)
     kept: dict[str, tuple] = {}
     for name in names:
         rows = np.asarray(where[name], dtype=np.int64)
@@ -382,7 +384,7 @@ def _load_clean(path: Path, strict: bool):
             continue
         order = rows[np.lexsort((lines[rows], index[rows]))]
         res = _clean_trajectory(name, index[order].astype(np.int64), None if tt is None else tt[order], xyz[order], lines[order], report,
-                                None if tt is None else df["t"].astype(str).str.strip().to_numpy(dtype=object)[order])
+                                None if t_text is None else t_text[order])
         if res is None:
             continue
         kept[name] = (res[0], res[1], int(lines[order[0]]), None if session is None else str(session[order[0]]), res[2])
