@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -117,6 +118,41 @@ def section(out: Path, data_name: str, elapsed: str) -> str:
             cells.append("" if r is None else f"{_mm(r.median_m)} / {1e3 * r.median_s:.1f}; {r.success:.0%} ok, {r.possible:.0%} possible")
         lines.append(f"| {int(round(tg * 1000))} ms | {'yes' if b else 'no'} | {q} | " + " | ".join(cells) + " |")
     lines.append("")
+    all_path = out / "evaluation_ttg_all.csv"
+    if all_path.is_file():
+        ta = pd.read_csv(all_path)
+        lines.append("The same, bounce or not (every query at that time to go):")
+        lines.append("")
+        lines.append("| time to go | queries | " + " | ".join(show) + " |")
+        lines.append("|---|---|" + "---|" * len(show))
+        for tg, g in ta.groupby("ttg_s", sort=False):
+            row = {r.method: r for r in g.itertuples()}
+            cells = []
+            for m in show:
+                r = row.get(m)
+                cells.append("" if r is None else f"{_mm(r.median_m)} / {1e3 * r.median_s:.1f}; {r.success:.0%} ok")
+            lines.append(f"| {int(round(tg * 1000))} ms | {int(g['queries'].iloc[0])} | " + " | ".join(cells) + " |")
+        lines.append("")
+        ttg_base = [m for m in ("ukf", "kalman", "drag", "poly2", "knn-thesis-positions", "knn-thesis-deltas") if m in set(ta["method"])]
+        if "hybrid" in set(ta["method"]):
+            def med_at(frame, m, tg, b=None):
+                sel = (frame.method == m) & np.isclose(frame.ttg_s, tg)
+                if b is not None:
+                    sel &= frame.bounce == b
+                v = frame.loc[sel, "median_m"]
+                return float(v.iloc[0]) if len(v) else np.nan
+            goals = [tg for tg in (0.1, 0.2, 0.3) if np.isclose(ta.ttg_s, tg).any()]
+            wins = [tg for tg in goals if all(med_at(ta, "hybrid", tg) < med_at(ta, b, tg) for b in ttg_base)]
+            losses = [(tg, bb, b) for tg in goals for bb in (False, True) for b in ttg_base
+                      if med_at(ttg, "hybrid", tg, bb) >= med_at(ttg, b, tg, bb)]
+            lines.append("Against the time-to-go targets: the hybrid's median intercept error is below every baseline's and the "
+                         f"thesis k-NN's at {len(wins)} of {len(goals)} of the times to go 100/200/300 ms over all queries"
+                         + ("" if len(wins) == len(goals) else f" (not at {', '.join(f'{int(round(1e3 * t))} ms' for t in goals if t not in wins)})")
+                         + ("; split by a bounce between, every cell too." if not losses else
+                            "; split by a bounce between, not in " + ", ".join(
+                                f"{int(round(1e3 * tg))} ms {'bounce' if bb else 'no bounce'} ({b} {_mm(med_at(ttg, b, tg, bb))} mm against "
+                                f"{_mm(med_at(ttg, 'hybrid', tg, bb))} mm)" for tg, bb, b in losses) + "."))
+            lines.append("")
     if "coverage90" in ttg.columns:
         hy = ttg[ttg["method"] == "hybrid"]
         if len(hy):

@@ -445,3 +445,37 @@ def test_position_dropped_for_its_status_is_a_warning(tmp_path):
     res = _run(["predict", p, "--db", DB, "--out", tmp_path / "out"])
     assert res.exit_code == 0, res.output
     assert f"warning: {p}: 1 row(s) with a position ignored" in _err(res)
+
+
+def test_catch_zone_choice_options_then_flight_then_default(tmp_path):
+    """One rule for predict and batch (predict/inputs.py): an option wins, else the flight's
+    catch zone, else the default; a bad zone the flight gave is the flight.toml's exit 3
+    naming the key; a bad option stays a ParameterError (the CLI's exit 2)."""
+    from types import SimpleNamespace
+
+    from throwcli.predict.inputs import predict_params
+
+    toml = tmp_path / "flight.toml"
+    flight = SimpleNamespace(catch_centre=(1.0, 2.0, 0.5), catch_radius=0.3)
+    none = SimpleNamespace(catch_centre=None, catch_radius=None)
+    p = predict_params({"k": 4}, flight, toml)
+    assert (p.k, p.catch_centre, p.catch_radius) == (4, (1.0, 2.0, 0.5), 0.3)
+    p = predict_params({"catch_centre": (0.0, 0.0, 1.0), "catch_radius": None}, flight, toml)
+    assert (p.catch_centre, p.catch_radius) == ((0.0, 0.0, 1.0), 0.3)
+    p = predict_params({"catch_radius": 0.1}, none, toml)
+    assert (tuple(p.catch_centre), p.catch_radius) == (tuple(config.CATCH_ZONE_CENTRE), 0.1)
+    p = predict_params({}, None, None)
+    assert (tuple(p.catch_centre), p.catch_radius) == (tuple(config.CATCH_ZONE_CENTRE), config.CATCH_ZONE_RADIUS)
+    with pytest.raises(InputError) as e:
+        predict_params({}, SimpleNamespace(catch_centre=None, catch_radius=-1.0), toml)
+    assert e.value.path == toml and "catch_zone.radius" in str(e.value)
+    with pytest.raises(InputError) as e:
+        predict_params({"catch_radius": 0.2}, SimpleNamespace(catch_centre=(1e9, 0.0, 0.0), catch_radius=None), toml)
+    assert "catch_zone.centre" in str(e.value)
+    # the option's own bad value is the option's
+    with pytest.raises(ParameterError) as e:
+        predict_params({"catch_radius": -1.0}, flight, toml)
+    assert e.value.param == "catch_radius"
+    with pytest.raises(ParameterError) as e:
+        predict_params({"k": 0}, flight, toml)
+    assert e.value.param == "k"

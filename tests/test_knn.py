@@ -184,3 +184,61 @@ def test_serial_and_parallel_twins_have_separate_cache_entries():
         assert ser.py_func is not par.py_func
         assert ser.py_func.__qualname__ != par.py_func.__qualname__
         assert not ser.targetoptions.get("parallel") and par.targetoptions.get("parallel")
+
+
+def _ballistic(rng, n, fps=110.0):
+    """A smooth throw sampled at fps (the shape the skips of the exact pruning meet in use)."""
+    t = np.arange(n) / fps
+    p0 = rng.normal(scale=0.5, size=3)
+    v0 = rng.normal(scale=3.0, size=3) + np.array([0.0, 0.0, 4.0])
+    return p0 + v0 * t[:, None] - 0.5 * np.array([0.0, 0.0, 9.81]) * t[:, None] ** 2
+
+
+@pytest.mark.parametrize("mode", ["positions", "deltas"])
+def test_pruning_skips_never_pass_the_best_shift(mode):
+    """Smooth references whose centroid bounds are far above the cut let the search skip runs of
+    shifts (and the shifts no out-of-range allowance admits); the match hidden deep inside a
+    long reference, and every other result, stay those of the brute force, with and without a
+    warm-start hint, at P_or 0 and 20 %."""
+    from throwcli.stages.knn import KnnMatcher
+
+    rng = np.random.default_rng(5)
+    trajs = [_ballistic(rng, int(rng.integers(20, 120))) for _ in range(30)]
+    # the observation: samples 70..109 of a long throw, so its best shift is 70
+    long = _ballistic(rng, 130)
+    trajs[7] = long
+    track = long[70:110] + rng.normal(scale=1e-4, size=(40, 3))
+    db = database_from_arrays(trajs)
+    for pct in (0.0, 20.0):
+        m = KnnMatcher(db, k=4, mode=mode, out_of_range_pct=pct, parallel=False, max_observed=4)
+        prev = None
+        for n in (5, 12, 25, 40):
+            ref = naive_knn(track[:n], trajs, 4, mode, pct)
+            for got in (m.match(track, n), m.match(track, n, hint=prev)):
+                assert [(int(t), int(s), int(c)) for t, s, c in zip(got.traj, got.shift, got.n_compared)] == [(t, s, c) for t, s, _, c in ref]
+                np.testing.assert_allclose(got.distance, [d for _, _, d, _ in ref], rtol=1e-12, atol=1e-14)
+            prev = got
+        assert (int(prev.traj[0]), int(prev.shift[0])) == (7, 70)
+
+
+def test_box_bounds_are_lower_bounds():
+    """The per-trajectory box bound never exceeds the best mean distance of any admissible shift
+    (brute force), in both modes."""
+    from throwcli.stages.knn import max_out_of_range
+    from throwcli.stages.knn_bounds import box_bounds, element_boxes
+
+    rng = np.random.default_rng(8)
+    trajs = [_ballistic(rng, int(rng.integers(15, 60))) for _ in range(20)]
+    db = database_from_arrays(trajs)
+    obs = _ballistic(rng, 30) + rng.normal(scale=0.01, size=(30, 3))
+    for deltas in (False, True):
+        q = np.diff(obs, axis=0) if deltas else obs
+        qp = np.vstack([np.zeros(3), np.cumsum(q, axis=0)])
+        T = db.n_trajectories
+        lo, hi, diam, out = np.empty((T, 3)), np.empty((T, 3)), np.empty((T, 2)), np.empty(T)
+        element_boxes(db.positions, db.lengths, deltas, lo, hi, diam)
+        max_out = max_out_of_range(20.0, len(q))
+        box_bounds(qp, len(q), max_out, lo, hi, np.ones(T, dtype=np.uint8), out)
+        ref = {t: d for t, _, d, _ in naive_knn(obs, trajs, T, "deltas" if deltas else "positions", 20.0)}
+        for t, d in ref.items():
+            assert out[t] <= d * (1 + 1e-12) + 1e-15

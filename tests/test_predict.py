@@ -307,3 +307,58 @@ def test_params_errors_name_the_parameter(throws):
     with pytest.raises(ParameterError) as exc:
         Predictor(db, FPS, PredictParams(k=1), exclude=[7])
     assert exc.value.param == "exclude"
+
+
+def test_kept_continuations_follow_their_reference(throws):
+    """The Predictor keeps each reference's continuation between queries (a few slots, the least
+    recently used one taken for a new reference; all dropped when the buffer grows): queried on
+    many flights, with more distinct neighbours than slots and a horizon that grows, every
+    prediction equals the plain-numpy reference (tests/naive_predict.py) and a fresh
+    Predictor's, exactly."""
+    from naive_knn import naive_knn
+    from naive_predict import naive_prediction
+
+    trajs = throws[8:]
+    db = database_from_arrays(trajs)
+    params = PredictParams(k=3, mode="deltas", out_of_range_pct=20.0, z_floor=0.3)
+    pr = Predictor(db, FPS, params, max_observed=4)
+    rng = np.random.default_rng(5)
+    seen = set()
+    for j, base in enumerate(throws[:8]):
+        track = base + rng.normal(scale=0.003, size=base.shape)
+        N = len(track)
+        pr.reset()
+        for n in (6, 9, 17, 30):
+            end = N - 1 + 40 * j  # the horizon, and with it the continuation buffer, grows
+            idx, pos, m, fb = pr.query(track, n, end_index=end)
+            seen.update(m.traj.tolist())
+            ref = naive_knn(track[:n], trajs, 3, "deltas", 20.0)
+            r_traj, r_shift = np.array([r[0] for r in ref]), np.array([r[1] for r in ref])
+            assert np.array_equal(r_traj, m.traj) and np.array_equal(r_shift, m.shift)
+            mandatory = max(int(max(len(trajs[t]) - 1 - s for t, s in zip(r_traj, r_shift))), end)
+            f_last = max(mandatory, n - 1 + int(np.ceil(params.max_horizon_s * FPS)), n)
+            full = naive_prediction(track[:n], trajs, r_traj, r_shift, [r[2] for r in ref], True, False, True, n, f_last, FPS, 9.81, 0.0204)
+            ridx = np.arange(n, f_last + 1)
+            below = np.flatnonzero((ridx > mandatory) & (full[:, 2] < params.z_floor))
+            keep = max(len(ridx) if len(below) == 0 else int(below[0]), int(np.searchsorted(ridx, mandatory, side="right")))
+            assert np.array_equal(idx, ridx[:keep])
+            np.testing.assert_allclose(pos, full[:keep], rtol=0, atol=1e-7)
+            f_idx, f_pos, _, _ = Predictor(db, FPS, params, warm_start=False).query(track, n, end_index=end)
+            assert np.array_equal(f_idx, idx) and np.array_equal(f_pos, pos)
+    assert len(seen) > 3 * 4  # more neighbours than slots: some were taken over
+
+
+def test_finite_rows_match_numpy():
+    """The hybrid's observed rows: those with three finite coordinates among the first n, at
+    times index / fps."""
+    from throwcli.predict.kernels import finite_rows
+
+    rng = np.random.default_rng(3)
+    obs = rng.normal(size=(40, 3))
+    obs[[2, 9, 10, 33], [0, 2, 1, 0]] = [np.nan, np.inf, np.nan, -np.inf]
+    for n in (0, 1, 10, 35, 40):
+        t, p = np.empty(40), np.empty((40, 3))
+        k = finite_rows(obs, n, 110.0, t, p)
+        ok = np.flatnonzero(np.isfinite(obs[:n]).all(axis=1))
+        assert k == len(ok)
+        assert np.array_equal(t[:k], ok / 110.0) and np.array_equal(p[:k], obs[ok])

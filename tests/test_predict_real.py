@@ -86,6 +86,11 @@ def test_evaluate_recordings_cli(tmp_path, flights):
     assert h.loc[h.method == "hybrid", "coverage90"].notna().all() and h.loc[h.method == "poly2", "coverage90"].isna().all()
     ttg = pd.read_csv(out / "evaluation_ttg.csv")
     assert set(ttg["ttg_s"]) <= {0.4, 0.3, 0.2, 0.1} and {"success", "possible", "bounce"} <= set(ttg.columns)
+    # the pooled table holds every query of a time to go, bounce or not
+    pooled = pd.read_csv(out / "evaluation_ttg_all.csv")
+    assert "bounce" not in pooled.columns
+    split_n = ttg.groupby(["method", "ttg_s"])["queries"].sum()
+    assert (pooled.set_index(["method", "ttg_s"])["queries"] == split_n.reindex(pooled.set_index(["method", "ttg_s"]).index)).all()
     consts = pd.read_csv(out / "evaluation_constants.csv")
     assert len(consts) == 2 and (consts["kd"] > 0).all()
 
@@ -111,3 +116,91 @@ def test_predict_default_hybrid_writes_radius_and_catch_columns(tmp_path, flight
     np.testing.assert_allclose(icpt["catch_possible"].astype(bool), icpt["t_estimate"] + icpt["t_move"] <= icpt["t_flight"])
     # the database at the flight's rate (the observation's ~180 Hz) serves the query
     assert load_database(folder, fps=180.0).n_trajectories == 15
+
+
+def _window_reference(t, p, contact, dvz, detect, min_samples):
+    """The physics fit's window from its definition, in plain numpy: a bounce is a jump of the
+    finite-difference vertical velocity by more than dvz at a sample near the contact height."""
+    def last(tt, pp):
+        if len(tt) < 4:
+            return None
+        vz = np.diff(pp[:, 2]) / np.diff(tt)
+        j = np.flatnonzero(np.diff(vz) > dvz) + 1
+        if contact is not None:
+            j = j[pp[j, 2] <= contact + detect]
+        return None if len(j) == 0 else int(j[-1]) + 1
+
+    n = len(t)
+    b = last(t, p)
+    if b is None:
+        return 0, n
+    if n - b >= min_samples:
+        return b, n
+    start = last(t[:b], p[:b]) or 0
+    if b - start >= min_samples:
+        return start, b
+    return (b, n) if n - b >= 3 else (0, n)
+
+
+def test_physics_window_kernel_is_the_definition(flights):
+    from throwcli import config
+    from throwcli.predict.physics import NO_CONTACT, fit_window
+
+    rng = np.random.default_rng(3)
+    for t, p in flights:
+        for n in (5, 20, 45, 60, len(t)):
+            pp = p[:n] + rng.normal(scale=0.002, size=(n, 3))
+            for contact in (None, 0.02):
+                ref = _window_reference(t[:n], pp, contact, config.BOUNCE_DVZ_M_S, config.BOUNCE_DETECT_M, config.PHYSICS_MIN_SAMPLES)
+                got = fit_window(t[:n], pp, NO_CONTACT if contact is None else contact, config.BOUNCE_DVZ_M_S,
+                                 config.BOUNCE_DETECT_M, config.PHYSICS_MIN_SAMPLES)
+                assert tuple(got) == ref
+
+
+def test_one_fit_iteration_removes_a_translation():
+    """The fit's residuals move one for one with the initial position (a flight without a plane
+    is translation invariant), so one Levenberg-Marquardt step from a start that is off only in
+    position lands on it (up to the damping's 0.1 %)."""
+    from throwcli.predict.physics import fit_state, fly, NO_CONTACT
+
+    t = np.arange(40) / 180.0
+    x_true = np.array([0.1, 1.2, 0.3, 0.4, -5.0, 1.0, 2.0, 0.0, -1.0])
+    p = np.empty((40, 3))
+    fly(x_true, 0.0, t, 0.15, 9.81, 0.001, NO_CONTACT, np.zeros((6, 7)), p)
+    x0 = x_true.copy()
+    x0[:3] += np.array([0.05, -0.03, 0.04])
+    x = fit_state(t, p, np.ones(40, dtype=np.bool_), x0, 0.15, 9.81, 0.001, 0.0, 1, np.ones(40))
+    assert np.abs(x[:3] - x_true[:3]).max() < 2e-3
+    assert np.abs(x[3:6] - x_true[3:6]).max() < 2e-2
+
+
+def test_blend_rows_is_the_numpy_formula():
+    from throwcli.predict.kernels import blend_rows
+
+    rng = np.random.default_rng(4)
+    ph, kn = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    tau = np.sort(rng.uniform(-0.1, 0.7, 50))
+    tau[5] = 0.1  # on a bin edge
+    bt, bb = np.array([0.05, 0.1, 0.3, 0.5]), np.array([1.0, 0.9, 0.6, 0.8])
+    st, sq = np.array([0.025, 0.2, 0.5]), np.array([0.7, 0.9, 1.3])
+    pos, rad = np.empty((50, 3)), np.empty(50)
+    blend_rows(ph, kn, tau, bt, bb, st, sq, 0.05, pos, rad)
+    b = np.interp(tau, bt, bb)[:, None]
+    np.testing.assert_allclose(pos, b * ph + (1 - b) * kn, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(rad, np.interp(tau, st, sq) * (np.sqrt(((ph - kn) ** 2).sum(axis=1)) + 0.05 * tau), rtol=1e-15, atol=0)
+
+
+def test_blend_by_bin_one_standard_error_rule():
+    """A k-NN share that wins by less than a standard error is not taken; one that wins clearly is."""
+    from throwcli.predict.hybrid import blend_by_bin
+
+    rng = np.random.default_rng(6)
+    bins = (0.1, 0.2, 0.3)
+    n = 200
+    tau = np.repeat(bins, n)
+    base = np.abs(rng.normal(0.02, 0.01, 3 * n))
+    errs = {1.0: (base, tau), 0.9: (base * 0.995, tau), 0.5: (base * np.where(tau == 0.3, 0.5, 1.1), tau)}
+    out = blend_by_bin(errs, bins, fallback=1.0, window=0, min_n=10)
+    assert out == [1.0, 1.0, 0.5]
+    # too few errors in a bin: the fallback
+    assert blend_by_bin({1.0: (base[:5], tau[:5]), 0.5: (base[:5], tau[:5])}, bins, fallback=0.7, window=0, min_n=10) == [0.7, 0.7, 0.7]

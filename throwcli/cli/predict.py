@@ -13,8 +13,8 @@ from throwcli.cli import paramfile
 from throwcli.cli.base import (choice, choice_option, claim_output, default_database, guarded, info, is_stdio, note, one_of,
                                output_folder, parse_triple, progress, quiet_option, say, stdin_path, threads_option, verbose_option)
 from throwcli.cli.runinfo import RunInfo
-from throwcli.errors import InputError, ParameterError, UsageError
-from throwcli.predict.inputs import flight_fps
+from throwcli.errors import InputError, UsageError
+from throwcli.predict.inputs import flight_fps, predict_params
 
 #: PredictParams fields whose option has another name
 OPTION_OF = {"out_of_range_pct": "out_of_range", "fit_weights": "fit"}
@@ -172,17 +172,7 @@ def predict_cmd(
 
     def zone(settings, settings_path) -> None:
         """The parameters with the flight's catch zone where the options give none."""
-        c_flight = settings.catch_centre if settings is not None else None
-        r_flight = settings.catch_radius if settings is not None else None
-        try:
-            chosen.append(PredictParams(
-                **options,
-                catch_centre=centre_opt or c_flight or config.CATCH_ZONE_CENTRE,
-                catch_radius=catch_radius if catch_radius is not None else (r_flight or config.CATCH_ZONE_RADIUS),
-            ).validate())
-        except ParameterError as exc:
-            # the options passed above: what fails now is the catch zone the flight gave
-            raise InputError(settings_path, exc.problem, where=f"key catch_zone.{exc.param.removeprefix('catch_')}") from None
+        chosen.append(predict_params({**options, "catch_centre": centre_opt, "catch_radius": catch_radius}, settings, settings_path))
 
     obs, problems = _load_input(input, fps, zone)
     for w in obs.warnings:

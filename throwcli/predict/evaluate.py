@@ -336,7 +336,8 @@ def run_recordings_evaluation(path: str | Path, out: str | Path, n_observed: int
     CSVs) as a query (:mod:`throwcli.predict.trajeval`) and write the tables.
 
     Writes ``evaluation_horizons.csv`` (method, horizon, unit, median, p95 (m), coverage,
-    queries, coverage90), ``evaluation_ttg.csv`` (the time-to-go table), ``evaluation_constants.csv``
+    queries, coverage90), ``evaluation_ttg.csv`` (the time-to-go table, split by a bounce
+    between), ``evaluation_ttg_all.csv`` (the same, bounce or not), ``evaluation_constants.csv``
     (what each fold fitted), ``evaluation_recordings_queries.csv`` and ``..._ttg_queries.csv``
     (every query's errors) and, where the loader repaired or skipped anything,
     ``database_report.csv``.
@@ -389,6 +390,7 @@ def run_recordings_evaluation(path: str | Path, out: str | Path, n_observed: int
     out = Path(out)
     write_csv(res.horizons, out / "evaluation_horizons.csv")
     write_csv(res.ttg, out / "evaluation_ttg.csv")
+    write_csv(res.ttg_all, out / "evaluation_ttg_all.csv")
     write_csv(res.constants, out / "evaluation_constants.csv")
     write_csv(res.raw, out / "evaluation_recordings_queries.csv")
     write_csv(res.raw_ttg, out / "evaluation_recordings_ttg_queries.csv")

@@ -23,7 +23,8 @@ import numpy as np
 from throwcli import backends
 from throwcli.io.atomic import write_json
 from throwcli.io.database import ReferenceDB
-from throwcli.predict import hybrid, physics
+from throwcli.predict import hybrid, kernels, physics, predictor
+from throwcli.stages import knn
 from throwcli.predict.hybrid import FleetConstants, fit_fleet
 
 _MEMO: dict[str, FleetConstants] = {}
@@ -32,11 +33,12 @@ _LAYOUT = 1
 
 
 def _code_digest() -> str:
-    """A digest of the source that decides the constants (the fit, the model, the tunables)."""
+    """A digest of the source that decides the constants (the fit, the model, the k-NN whose
+    leave-one-out predictions calibrate the blend and the scale, the tunables)."""
     from throwcli import config
 
     h = hashlib.sha256()
-    for mod in (hybrid, physics, config):
+    for mod in (hybrid, physics, kernels, predictor, knn, config):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()
 

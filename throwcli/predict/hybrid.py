@@ -9,8 +9,9 @@ recordings, see ``docs/prediction.md``).
   deltas, k = 3, P_or = 20 %, sub-frame alignment): on the database's grid; the observation is put on that grid with gap-respecting
   interpolation (:func:`grid_observation`).
 - Blend: ``y = b(tau) * physics + (1 - b(tau)) * knn`` with ``b`` chosen per horizon bin on the
-  database (leave-one-out over its trajectories, :func:`fit_fleet`); where the k-NN has no
-  answer, physics alone.
+  database (leave-one-out over its trajectories, :func:`fit_fleet`; by the one-standard-error
+  rule of :func:`blend_by_bin`); where the k-NN has no answer, physics alone. The fit's Magnus
+  prior and forgetting time minimise the geometric mean over horizon bins of the median error.
 - Uncertainty: the disagreement ``s(tau) = |physics - knn| + S_FLOOR * tau`` (``tau``: seconds
   after the last observation) times a conformal scale ``q(tau)``: the 90 % quantile of
   ``error / s`` over the database's own leave-one-out predictions, per horizon bin
@@ -28,20 +29,24 @@ from throwcli import config
 from throwcli.config import PredictParams
 from throwcli.io.database import ReferenceDB
 from throwcli.io.timebase import resample_trajectory
+from throwcli.predict.kernels import blend_rows, finite_rows, same_rows
 from throwcli.predict.physics import PhysicsModel, default_bounce, fit_bounce_model, fit_state, initial_state, NO_CONTACT
 from throwcli.predict.predictor import Predictor
+from throwcli.predict.types import Forecast
 
 #: Horizon bins (s ahead) of the conformal scale.
 CAL_TAU_S = (0.025, 0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 #: Spread floor (m per s ahead): two predictors that agree still carry this much uncertainty.
 S_FLOOR = 0.05
 #: Candidates of the hyperparameters chosen on the database.
-PRIOR_W_GRID = (0.5, 1.0, 2.0)
-FORGET_GRID = (0.08, 0.15, 0.3)
+PRIOR_W_GRID = (0.5, 1.0, 2.0, 4.0)
+FORGET_GRID = (0.05, 0.08, 0.15, 0.3)
 #: Drag coefficients tried by prediction error, as factors of the fleet's fitted value (a
 #: selection among 0.8-1.2 was measured noisier than the fitted value itself: 1 only).
 KD_FACTORS = (1.0,)
 BLEND_GRID = tuple(np.round(np.linspace(0.0, 1.0, 11), 2))
+#: Horizon bins on each side that share a bin's blend decision.
+BLEND_WINDOW = 1
 #: Most references queried for the calibration, and their observed counts.
 CAL_MAX_QUERIES = 80
 #: Fewest calibration ratios a horizon bin needs for its own scale.
@@ -185,11 +190,13 @@ def fit_fleet(times, positions, fps: float, contact: float | None, groups=None) 
         return consts
 
     def med_err(get):
-        # the mean over horizon bins of the median error: what the evaluation reports
+        # the geometric mean over horizon bins of the median error (what the evaluation reports
+        # per horizon): every horizon counts alike, where an arithmetic mean would let the
+        # longest horizons, whose errors are largest, decide alone
         e = np.concatenate([np.linalg.norm(get(r) - r[1], axis=1) for r in recs])
         tau = np.concatenate([r[0] for r in recs])
         meds = [np.median(e[(tau == tb) & np.isfinite(e)]) for tb in np.unique(tau) if np.any((tau == tb) & np.isfinite(e))]
-        return float(np.mean(meds)) if meds else np.inf
+        return float(np.exp(np.mean(np.log(np.maximum(meds, 1e-12))))) if meds else np.inf
 
     # the prior, forgetting time and blend that minimise the median errors over the horizons
     w = min(((a, b, 1.0) for a in PRIOR_W_GRID for b in FORGET_GRID), key=lambda key: med_err(lambda r: r[4][key]))
@@ -209,14 +216,10 @@ def fit_fleet(times, positions, fps: float, contact: float | None, groups=None) 
         return bb * r[4][w] + (1.0 - bb) * kn
 
     consts.blend = float(min(BLEND_GRID, key=lambda b: med_err(lambda r: blended(r, b))))
-    # the blend weight per horizon bin (physics wins short, the k-NN may help long): the one
-    # with the smallest median error in that bin
+    # the blend weight per horizon bin (physics wins short, the k-NN may help long)
     errs = {b: (np.concatenate([np.linalg.norm(blended(r, b) - r[1], axis=1) for r in recs]), np.concatenate([r[0] for r in recs]))
             for b in BLEND_GRID}
-    bt = []
-    for tb in CAL_TAU_S:
-        sel = {b: e[(tau == tb) & np.isfinite(e)] for b, (e, tau) in errs.items()}
-        bt.append(min(BLEND_GRID, key=lambda b: np.median(sel[b])) if all(len(v) >= CAL_MIN_RATIOS for v in sel.values()) else consts.blend)
+    bt = blend_by_bin(errs, CAL_TAU_S, consts.blend)
     consts.blend_tau, consts.blend_b = tuple(CAL_TAU_S), tuple(float(b) for b in bt)
     # conformal scale per horizon bin
     ratios = {tb: [] for tb in CAL_TAU_S}
@@ -240,6 +243,68 @@ def fit_fleet(times, positions, fps: float, contact: float | None, groups=None) 
     consts.scale_tau = tuple(np.asarray(CAL_TAU_S)[ok])
     consts.scale_q = tuple(qs[ok])
     return consts
+
+
+_ZERO = np.zeros(1)
+_ONE = np.ones(1)
+
+
+def _bins(consts: FleetConstants) -> tuple:
+    """``(blend_tau, blend_b, scale_tau, scale_q)`` as arrays for :func:`blend_rows` (one bin
+    where none were fitted: the constant blend, a NaN scale), as
+    :meth:`FleetConstants.weight` and :meth:`FleetConstants.scale` interpolate them."""
+    bt, bb = (np.asarray(consts.blend_tau, dtype=np.float64), np.asarray(consts.blend_b, dtype=np.float64)) if len(consts.blend_tau) \
+        else (_ZERO, np.array([float(consts.blend)]))
+    st, sq = (np.asarray(consts.scale_tau, dtype=np.float64), np.asarray(consts.scale_q, dtype=np.float64)) if len(consts.scale_tau) \
+        else (_ZERO, np.array([np.nan]))
+    return bt, bb, st, sq
+
+
+def blend_by_bin(errs: dict, bins=CAL_TAU_S, fallback: float = 1.0, window: int = BLEND_WINDOW, min_n: int = CAL_MIN_RATIOS) -> list:
+    """Physics's blend weight per horizon bin from held-out errors.
+
+    For bin i the score of a weight is the geometric mean of its median errors over bins
+    ``i - window .. i + window`` (so that one bin's few queries do not decide alone); by the
+    one-standard-error rule the most physics-heavy weight whose score lies within one standard
+    error of the best score is chosen: the k-NN's share must be earned, not won by noise.
+
+    Parameters
+    ----------
+    errs : dict
+        ``{weight: (errors (N,), tau (N,))}`` over the same queries for every weight; ``tau``
+        holds each error's horizon bin (a value of ``bins``).
+    bins : sequence of float
+    fallback : float
+        The weight of a bin with fewer than ``min_n`` errors.
+
+    Returns
+    -------
+    list of float
+    """
+    grid = sorted(errs)
+    log_med, log_se = {}, {}
+    for b in grid:
+        e, tau = errs[b]
+        for i, tb in enumerate(bins):
+            v = e[(tau == tb) & np.isfinite(e)]
+            if len(v) >= min_n:
+                med = max(float(np.median(v)), 1e-12)
+                log_med[b, i] = np.log(med)
+                # the standard error of a median (1.2533 sigma / sqrt(n)), relative: of its log
+                log_se[b, i] = 1.2533 * float(np.std(v)) / (med * np.sqrt(len(v)))
+            else:
+                log_med[b, i] = log_se[b, i] = np.nan
+    out = []
+    for i in range(len(bins)):
+        win = range(max(i - window, 0), min(i + window + 1, len(bins)))
+        score = {b: np.mean([log_med[b, j] for j in win]) for b in grid}
+        if not (all(np.isfinite(log_med[b, i]) for b in grid) and all(np.isfinite(v) for v in score.values())):
+            out.append(float(fallback))
+            continue
+        best = min(grid, key=lambda b: score[b])
+        se = np.sqrt(np.mean([log_se[best, j] ** 2 for j in win]) / len(win))
+        out.append(float(max(b for b in grid if score[b] <= score[best] + se)))
+    return out
 
 
 def disagreement(physics: np.ndarray, knn: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -278,6 +343,9 @@ class HybridPredictor:
         self.knn = Predictor(db, self.fps, kp, exclude=exclude) if k >= 1 else None
         if self.knn is not None and db.n_trajectories <= config.HYBRID_SERIAL_MAX_REFS:
             self.knn.matcher.parallel = False  # a parallel region costs more than it saves here
+        self._bins = _bins(consts)
+        # per-query workspaces: the finite observed rows and their times, the physics rows
+        self._t, self._p, self._ph = np.empty(128), np.empty((128, 3)), np.empty((0, 3))
 
     def knn_times(self, t_obs, p_obs, tq):
         """The k-NN's positions at ``tq`` and whether it answered there."""
@@ -306,16 +374,15 @@ class HybridPredictor:
         ok = np.all(np.isfinite(p_obs), axis=1)
         ph = self.physics(t_obs[ok], p_obs[ok], tq)
         tau = tq - t_obs[ok][-1]
-        b = self.consts.weight(tau)[:, None] if blend is None else float(blend)
-        if blend is None or b < 1.0:
+        bins = self._bins if blend is None else (_ZERO, np.array([float(blend)])) + self._bins[2:]
+        if blend is None or blend < 1.0:
             # the k-NN answers even at blend weight 1: its disagreement is the spread
             kn, answered = self.knn_times(t_obs, p_obs, tq)
         else:
             kn, answered = np.full_like(ph, np.nan), np.zeros(len(tq), dtype=bool)
         kn_or = np.where(answered[:, None], kn, ph)
-        pos = b * ph + (1.0 - b) * kn_or
-        s = disagreement(ph, kn_or, tau)
-        radius = self.consts.scale(tau) * s
+        pos, radius = np.empty_like(ph), np.empty(len(tq))
+        blend_rows(ph, kn_or, tau, *bins, S_FLOOR, pos, radius)
         return HybridResult(pos, radius, ph, kn, answered)
 
 
@@ -330,49 +397,53 @@ class HybridPredictor:
             where the matched references reach, ``extrapolated`` beyond them, ``fallback``
             where no reference matched (physics alone).
         """
-        from throwcli.predict.types import Forecast
-
-        obs = np.asarray(observed, dtype=np.float64)
-        fc = self.knn.query(obs, n, end_index) if self.knn is not None else None
-        valid = np.all(np.isfinite(obs[:n]), axis=1)
-        ti = np.flatnonzero(valid)
+        obs = observed if (type(observed) is np.ndarray and observed.dtype == np.float64) else np.asarray(observed, dtype=np.float64)
+        # the k-NN's rows are read once, right here: a view of its workspace will do
+        fc = self.knn.query(obs, n, end_index, copy=False) if self.knn is not None else None
+        if self._t.shape[0] < n:
+            self._t, self._p = np.empty(2 * n), np.empty((2 * n, 3))
+        nv = finite_rows(obs, n, self.fps, self._t, self._p)
+        t_obs, p_obs = self._t[:nv], self._p[:nv]
         if fc is None:
             idx = np.arange(n, max(end_index, n - 1 + int(np.ceil(config.PREDICT_MAX_HORIZON_S * self.fps))) + 1)
             fb = True
             matches = None
         else:
             idx, fb, matches = fc.index, fc.fallback, fc.matches
-        t_obs = ti / self.fps
-        tq = idx / self.fps
-        if len(ti) >= 3:
-            w = self.physics.window(t_obs, obs[ti])
-            x = self._warm_fit(t_obs[w], obs[ti][w])
-            ph = self.physics.predict(x, t_obs[w][0], tq)
+        h = len(idx)
+        bins = self._bins if not (fc is None or fb) else (_ZERO, _ONE) + self._bins[2:]
+        pos, radius = np.empty((h, 3)), np.empty(h)
+        if nv >= 3:
+            w = self.physics.window(t_obs, p_obs)
+            tw = t_obs[w]
+            x = self._warm_fit(tw, p_obs[w])
+            if self._ph.shape[0] < h:
+                self._ph = np.empty((2 * h, 3))
+            ph = self._ph[:h]
+            # physics alone where the k-NN has no answer: blend weight 1, the spread its floor
+            kn = ph if (fc is None or fb) else fc.positions
+            self.physics.predict_blend(x, tw[0], idx, self.fps, t_obs[-1], kn, bins, S_FLOOR, ph, pos, radius)
         else:
-            ph = fc.positions if fc is not None else np.repeat(obs[ti[-1]][None], len(idx), axis=0)
-        tau = tq - t_obs[-1]
-        b = self.consts.weight(tau)[:, None]
-        if fc is None or fb:
-            kn = ph
-            b = 1.0
-        else:
-            kn = fc.positions
-        pos = b * ph + (1.0 - b) * kn
-        s = disagreement(ph, kn, tau)
-        radius = self.consts.scale(tau) * s
+            ph = fc.positions if fc is not None else np.repeat(p_obs[-1][None], h, axis=0)
+            kn = ph if (fc is None or fb) else fc.positions
+            blend_rows(ph, kn, idx / self.fps - t_obs[-1], *bins, S_FLOOR, pos, radius)
+        source = np.empty(len(idx), dtype=object)
         if fb:
-            source = np.full(len(idx), "fallback", dtype=object)
+            source[:] = "fallback"
         else:
-            ref_end = int(np.max(self.knn.matcher.lengths[matches.traj] - 1 - matches.shift))
-            source = np.where(idx <= ref_end, "knn", "extrapolated").astype(object)
+            ref_end = self.knn.ref_end
+            # idx ascends: the grid indices the matched references reach come first
+            cut = int(np.searchsorted(idx, ref_end, side="right"))
+            source[:cut] = "knn"
+            source[cut:] = "extrapolated"
         return Forecast(idx, pos, matches, bool(fb)), radius, source
 
     def _warm_fit(self, t_obs, p_obs):
         """The physics fit, started from the previous query's state when this observation
         extends it (a few iterations then suffice)."""
         prev = self._prev
-        if prev is not None and len(t_obs) >= prev[0] and t_obs[0] == prev[3] and bool((p_obs[: prev[0]] == prev[1]).all()):
-            x = self.physics.fit(t_obs, p_obs, x0=prev[2], iters=config.PHYSICS_WARM_ITERS)
+        if prev is not None and len(t_obs) >= prev[0] and t_obs[0] == prev[3] and same_rows(p_obs, prev[1], prev[0]):
+            x = self.physics.fit_finite(np.ascontiguousarray(t_obs), np.ascontiguousarray(p_obs), prev[2], int(config.PHYSICS_WARM_ITERS))
         else:
             x = self.physics.fit(t_obs, p_obs)
         self._prev = (len(t_obs), p_obs.copy(), x, t_obs[0])
@@ -385,5 +456,5 @@ class HybridPredictor:
             self.knn.reset()
 
 
-__all__ = ["FleetConstants", "HybridPredictor", "HybridResult", "disagreement", "fit_fleet", "grid_observation",
+__all__ = ["FleetConstants", "HybridPredictor", "HybridResult", "blend_by_bin", "disagreement", "fit_fleet", "grid_observation",
            "NO_CONTACT"]

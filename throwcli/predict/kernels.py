@@ -288,22 +288,30 @@ def window_paths(db, lengths, traj, shift, delta, deltas, anchor_idx, anchor_pos
 
 
 @njit(cache=True, inline="always")
-def _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, c, bounce):
-    """:func:`ref_at` for match i, computing its continuation (thesis 2.2.3) only as far as it is read."""
+def _ref3(db, t, L, ext, state, nxt, sl, x, fps, h, g, kd, bounce):
+    """:func:`ref_at` of all three coordinates for the match whose continuation (thesis 2.2.3)
+    lives in slot ``sl`` of ``ext``/``state``/``nxt``, computing it only as far as it is read
+    (``nxt[sl] < 0``: not started)."""
     j = int(np.floor(x))
     if j < 0:
         j = 0
     u = x - j
-    while j + 1 >= L + nxt[i]:
-        _ext_step(state[i], h, g, kd, ext[i, nxt[i]], bounce)
-        nxt[i] += 1
-    a = db[t, j, c] if j < L else ext[i, j - L, c]
-    b = db[t, j + 1, c] if j + 1 < L else ext[i, j + 1 - L, c]
-    return a + u * (b - a)
+    if nxt[sl] < 0:
+        _ext_start(db, t, L, fps, state[sl])
+        nxt[sl] = 0
+    while j + 1 >= L + nxt[sl]:
+        _ext_step(state[sl], h, g, kd, ext[sl, nxt[sl]], bounce)
+        nxt[sl] += 1
+    a0, a1, a2 = (db[t, j, 0], db[t, j, 1], db[t, j, 2]) if j < L else (ext[sl, j - L, 0], ext[sl, j - L, 1], ext[sl, j - L, 2])
+    if j + 1 < L:
+        b0, b1, b2 = db[t, j + 1, 0], db[t, j + 1, 1], db[t, j + 1, 2]
+    else:
+        b0, b1, b2 = ext[sl, j + 1 - L, 0], ext[sl, j + 1 - L, 1], ext[sl, j + 1 - L, 2]
+    return a0 + u * (b0 - a0), a1 + u * (b1 - a1), a2 + u * (b2 - a2)
 
 
 @njit(cache=True)
-def predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, mandatory, z_floor, fps, g, kd, out, ext, state, nxt, base, bounce):
+def predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_pos, f_first, f_last, mandatory, z_floor, fps, g, kd, out, ext, state, nxt, base, bounce, slots):
     """Weighted k-NN prediction (thesis 2.2.7, eq. 2.2.13/2.2.14) for grid indices f_first..,
     row by row into ``out``, stopping at the first index past ``mandatory`` whose height is below
     ``z_floor`` (or after f_last). The same numbers as summing every row to ``f_last``
@@ -324,11 +332,16 @@ def predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_
         The floor (m), frame rate, gravity and drag coefficient of the continuation.
     out : ndarray (>= f_last - f_first + 1, 3)
         Receives the rows.
-    ext, state, nxt, base : ndarray
-        Scratch: continuations (k, >= needed, 3), continuation states (k, 6), continuation
-        lengths (k,), deltas offsets (k, 3).
+    ext, state, nxt : ndarray
+        The continuations (C, >= needed, 3), their states (C, 6) and lengths (C,; -1: not
+        started), one slot per reference: a reference's continuation depends on nothing else,
+        so a caller may keep a slot between calls for as long as it holds the same reference.
+    base : ndarray (k, 3)
+        Scratch: the deltas offsets.
     bounce : ndarray (3,)
         ``[contact, e_n, e_t]`` of the continuation (:func:`_ext_step`).
+    slots : ndarray (k,), int64
+        Each match's slot.
 
     Returns
     -------
@@ -338,13 +351,14 @@ def predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_
     k = traj.shape[0]
     h = 1.0 / fps / 2.0
     for i in range(k):
-        _ext_start(db, traj[i], lengths[traj[i]], fps, state[i])
-        nxt[i] = 0
         s = shift[i] + delta[i]
         for c in range(3):
             base[i, c] = 0.0
-            if deltas:
-                base[i, c] = anchor_pos[c] - _ref_lazy(db, traj[i], lengths[traj[i]], ext, state, nxt, i, anchor_idx + s, h, g, kd, c, bounce)
+        if deltas:
+            r0, r1, r2 = _ref3(db, traj[i], lengths[traj[i]], ext, state, nxt, slots[i], anchor_idx + s, fps, h, g, kd, bounce)
+            base[i, 0] = anchor_pos[0] - r0
+            base[i, 1] = anchor_pos[1] - r1
+            base[i, 2] = anchor_pos[2] - r2
     kept = 0
     for f in range(f_first, f_last + 1):
         ax = 0.0
@@ -352,11 +366,11 @@ def predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_
         az = 0.0
         for i in range(k):
             t = traj[i]
-            L = lengths[t]
             x = f + (shift[i] + delta[i])
-            ax += w[i] * (base[i, 0] + _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, 0, bounce))
-            ay += w[i] * (base[i, 1] + _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, 1, bounce))
-            az += w[i] * (base[i, 2] + _ref_lazy(db, t, L, ext, state, nxt, i, x, h, g, kd, 2, bounce))
+            r0, r1, r2 = _ref3(db, t, lengths[t], ext, state, nxt, slots[i], x, fps, h, g, kd, bounce)
+            ax += w[i] * (base[i, 0] + r0)
+            ay += w[i] * (base[i, 1] + r1)
+            az += w[i] * (base[i, 2] + r2)
         r = f - f_first
         out[r, 0] = ax
         out[r, 1] = ay
@@ -365,3 +379,93 @@ def predict_rows(db, lengths, traj, shift, delta, w, deltas, anchor_idx, anchor_
             break
         kept = r + 1
     return kept
+
+
+@njit(cache=True)
+def last_finite(obs, n):
+    """The last of the first ``n`` rows of ``obs`` whose coordinates are all finite (the
+    deltas mode's anchor, thesis 2.2.7), -1 when none."""
+    a = n - 1
+    while a >= 0 and not (np.isfinite(obs[a, 0]) and np.isfinite(obs[a, 1]) and np.isfinite(obs[a, 2])):
+        a -= 1
+    return a
+
+
+@njit(cache=True)
+def finite_rows(obs, n, fps, t_out, p_out):
+    """The rows among the first ``n`` of ``obs`` (n, 3) whose three coordinates are finite, with
+    their times ``index / fps`` (the observation on its grid, thesis 2.2.7), into ``t_out`` and
+    ``p_out``; returns how many."""
+    k = 0
+    for i in range(n):
+        x, y, z = obs[i, 0], obs[i, 1], obs[i, 2]
+        if np.isfinite(x) and np.isfinite(y) and np.isfinite(z):
+            t_out[k] = i / fps
+            p_out[k, 0] = x
+            p_out[k, 1] = y
+            p_out[k, 2] = z
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def same_rows(a, b, n):
+    """Whether the first ``n`` rows of ``a`` and ``b`` (n, 3) are equal, NaN equal to NaN (the
+    warm start's test that an observation extends the previous one, thesis 3.9)."""
+    for i in range(n):
+        for c in range(3):
+            x = a[i, c]
+            y = b[i, c]
+            if x != y and not (x != x and y != y):
+                return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _interp1(x, xp, fp):
+    """``np.interp(x, xp, fp)`` for one finite x (ends held; the same formula)."""
+    n = xp.shape[0]
+    if x <= xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = 0
+    while xp[j + 1] <= x:
+        j += 1
+    if x == xp[j]:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+@njit(cache=True)
+def blend_rows(ph, kn, tau, blend_tau, blend_b, scale_tau, scale_q, s_floor, pos, radius):
+    """The hybrid's rows (beyond the thesis, see :mod:`throwcli.predict.hybrid`): positions
+    ``b(tau) ph + (1 - b(tau)) kn`` and the 90 % radius ``q(tau) (|ph - kn| + s_floor tau)``,
+    ``b`` and ``q`` interpolated in their horizon bins, into ``pos`` (h, 3) and ``radius`` (h,)."""
+    for i in range(ph.shape[0]):
+        b = _interp1(tau[i], blend_tau, blend_b)
+        d2 = 0.0
+        for c in range(3):
+            pos[i, c] = b * ph[i, c] + (1.0 - b) * kn[i, c]
+            e = ph[i, c] - kn[i, c]
+            d2 += e * e
+        radius[i] = _interp1(tau[i], scale_tau, scale_q) * (np.sqrt(d2) + s_floor * tau[i])
+
+
+@njit(cache=True)
+def match_extent(lengths, traj, shift):
+    """``(ref_end, max_shift, min_length)`` of k matches (thesis 2.2.7): the last grid index an
+    aligned reference reaches (``max(L - 1 - s)``), the largest shift and the shortest length."""
+    ref_end = lengths[traj[0]] - 1 - shift[0]
+    s_max = shift[0]
+    l_min = lengths[traj[0]]
+    for i in range(1, traj.shape[0]):
+        e = lengths[traj[i]] - 1 - shift[i]
+        if e > ref_end:
+            ref_end = e
+        if shift[i] > s_max:
+            s_max = shift[i]
+        if lengths[traj[i]] < l_min:
+            l_min = lengths[traj[i]]
+    return ref_end, s_max, l_min

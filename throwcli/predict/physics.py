@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from throwcli import config
+from throwcli.predict.kernels import blend_rows
 
 #: The contact height that means "no known plane".
 NO_CONTACT = -1e30
@@ -118,6 +119,22 @@ def _fly_inplace(st, t0, times, kd, g, h, contact, B, out):
 
 
 @njit(cache=True)
+def fly_blend(state0, t0, idx, fps, t_last, kd, g, h, contact, B, kn, blend_tau, blend_b, scale_tau, scale_q, s_floor, ph, pos, radius):
+    """The hybrid's rows in one call: the flight (:func:`fly`, thesis 2.2.3 extended) from
+    ``state0`` at ``t0`` to the grid indices ``idx`` (times ``idx / fps``) into ``ph``, blended
+    with the k-NN's rows ``kn`` (:func:`throwcli.predict.kernels.blend_rows`, horizons after
+    ``t_last``) into ``pos`` and ``radius``."""
+    nq = idx.shape[0]
+    tq = np.empty(nq)
+    tau = np.empty(nq)
+    for i in range(nq):
+        tq[i] = idx[i] / fps
+        tau[i] = tq[i] - t_last
+    fly(state0, t0, tq, kd, g, h, contact, B, ph)
+    blend_rows(ph, kn, tau, blend_tau, blend_b, scale_tau, scale_q, s_floor, pos, radius)
+
+
+@njit(cache=True)
 def fly_state(state0, dt, kd, g, h, contact, B):
     """The state ``[p, v, w]`` after flying ``dt`` seconds from ``state0`` (as :func:`fly`)."""
     st = state0.copy()
@@ -128,11 +145,10 @@ def fly_state(state0, dt, kd, g, h, contact, B):
 
 
 @njit(cache=True)
-def _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt):
-    out = np.empty((t.shape[0], 3))
-    st = np.zeros(9)
+def _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt, out, st, B0):
+    """The fit's residuals at ``x`` into ``r`` (``out``, ``st``, ``B0``: scratch of the flight)."""
     st[:] = x
-    fly(st, t[0], t, kd, g, h, NO_CONTACT, np.zeros((6, 7)), out)
+    _fly_inplace(st, t[0], t, kd, g, h, NO_CONTACT, B0, out)
     k = 0
     for i in range(t.shape[0]):
         for c in range(3):
@@ -147,21 +163,32 @@ def _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt):
 def fit_state(t, p, valid, x0, kd, g, h, lam_w, iters, wt):
     """Levenberg-Marquardt fit of ``[p0, v0, w]`` (9,) to the observed positions (NaN-free
     rows flagged by ``valid``, each residual weighted by ``wt``), with the ridge ``lam_w * w`` as
-    three extra residuals."""
+    three extra residuals (thesis 2.2.3 extended). The Jacobian's velocity and spin columns are
+    forward differences; its position columns are exact."""
     n_r = 3 * t.shape[0] + 3
     x = x0.copy()
     r = np.empty(n_r)
-    _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt)
+    out = np.empty((t.shape[0], 3))
+    st = np.zeros(9)
+    B0 = np.zeros((6, 7))
+    _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt, out, st, B0)
     cost = np.sum(r * r)
     J = np.empty((n_r, 9))
     rp = np.empty(n_r)
     mu = 1e-3
+    # the flight without a plane is translation invariant: the residuals move one for one with
+    # the initial position, so its three Jacobian columns are exact (no flight needed)
+    J[:, :3] = 0.0
+    for i in range(t.shape[0]):
+        if valid[i]:
+            for c in range(3):
+                J[3 * i + c, c] = wt[i]
     for _ in range(iters):
-        for j in range(9):
+        for j in range(3, 9):
             step = 1e-6 * max(1.0, abs(x[j]))
             xj = x.copy()
             xj[j] += step
-            _residuals(xj, t, p, valid, kd, g, h, lam_w, rp, wt)
+            _residuals(xj, t, p, valid, kd, g, h, lam_w, rp, wt, out, st, B0)
             J[:, j] = (rp - r) / step
         A = J.T @ J
         b = J.T @ r
@@ -172,7 +199,7 @@ def fit_state(t, p, valid, x0, kd, g, h, lam_w, iters, wt):
                 M[j, j] += mu * (A[j, j] + 1e-12)
             dx = np.linalg.solve(M, -b)
             xn = x + dx
-            _residuals(xn, t, p, valid, kd, g, h, lam_w, rp, wt)
+            _residuals(xn, t, p, valid, kd, g, h, lam_w, rp, wt, out, st, B0)
             cn = np.sum(rp * rp)
             if cn < cost:
                 x = xn
@@ -220,6 +247,10 @@ class PhysicsModel:
         self.prior_w = float(config.PHYSICS_PRIOR_W if prior_w is None else prior_w)
         self.g = float(g)
         self.h = float(config.PHYSICS_STEP_S)
+        self._forgets = bool(np.isfinite(self.forget_s) and self.forget_s > 0)
+        self._dvz, self._detect, self._min_samples = float(config.BOUNCE_DVZ_M_S), float(config.BOUNCE_DETECT_M), int(config.PHYSICS_MIN_SAMPLES)
+        self._lam = config.PHYSICS_SIGMA_M / self.prior_w
+        self._all_valid = np.ones(128, dtype=np.bool_)
 
     def fit(self, t: np.ndarray, p: np.ndarray, x0: np.ndarray | None = None, iters: int | None = None) -> np.ndarray:
         """The state ``[p, v, w]`` at ``t[0]`` fitted to positions ``p`` at times ``t`` (NaN rows
@@ -227,37 +258,50 @@ class PhysicsModel:
         iterations (default :data:`config.PHYSICS_ITERS`)."""
         t = np.ascontiguousarray(t, dtype=np.float64)
         p = np.ascontiguousarray(p, dtype=np.float64)
-        valid = np.all(np.isfinite(p), axis=1)
-        pv = np.where(valid[:, None], p, 0.0)
+        valid = np.isfinite(p).all(axis=1)
+        if valid.all():
+            pv = p
+        else:
+            pv = np.where(valid[:, None], p, 0.0)
         if x0 is None:
             x0 = initial_state(t[valid], p[valid])
         # sigma of the positions ~ PHYSICS_SIGMA_M: the prior's weight relative to the residuals
         lam = config.PHYSICS_SIGMA_M / self.prior_w
         # older samples weigh less (a flight model is only ever nearly right)
-        wt = np.exp(-(t[valid][-1] - t) / self.forget_s) if np.isfinite(self.forget_s) and self.forget_s > 0 else np.ones(len(t))
-        return fit_state(t, pv, valid.astype(np.bool_), np.asarray(x0, dtype=np.float64), self.kd, self.g, self.h, lam,
+        wt = np.exp(-(t[valid][-1] - t) / self.forget_s) if self._forgets else np.ones(len(t))
+        return fit_state(t, pv, valid, np.asarray(x0, dtype=np.float64), self.kd, self.g, self.h, lam,
                          int(config.PHYSICS_ITERS if iters is None else iters), wt)
 
-    def predict(self, state: np.ndarray, t0: float, times: np.ndarray) -> np.ndarray:
-        """Positions at ``times`` (ascending, >= t0) of the flight from ``state`` at ``t0``."""
+    def fit_finite(self, t: np.ndarray, p: np.ndarray, x0: np.ndarray, iters: int) -> np.ndarray:
+        """:meth:`fit` for C-contiguous float64 rows that are all finite, from a given ``x0``
+        (the per-frame path: none of the checks)."""
+        wt = np.exp(-(t[-1] - t) / self.forget_s) if self._forgets else np.ones(len(t))
+        if self._all_valid.shape[0] < len(t):
+            self._all_valid = np.ones(max(len(t), 2 * self._all_valid.shape[0]), dtype=np.bool_)
+        return fit_state(t, p, self._all_valid[: len(t)], x0, self.kd, self.g, self.h, self._lam, iters, wt)
+
+    def predict(self, state: np.ndarray, t0: float, times: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Positions at ``times`` (ascending, >= t0) of the flight from ``state`` at ``t0``
+        (into ``out`` (len(times), 3) when given)."""
         times = np.ascontiguousarray(times, dtype=np.float64)
-        out = np.empty((len(times), 3))
+        if out is None:
+            out = np.empty((len(times), 3))
         fly(np.ascontiguousarray(state, dtype=np.float64), float(t0), times, self.kd, self.g, self.h, self.contact, self.B, out)
         return out
+
+    def predict_blend(self, state, t0, idx, fps, t_last, kn, bins, s_floor, ph, pos, radius) -> None:
+        """:func:`fly_blend` with this model's constants (``bins``: the four arrays of
+        :func:`throwcli.predict.kernels.blend_rows`; ``kn`` may be ``ph`` itself)."""
+        fly_blend(state, float(t0), idx, float(fps), float(t_last), self.kd, self.g, self.h, self.contact, self.B, kn, *bins, s_floor, ph, pos, radius)
 
     def window(self, t: np.ndarray, p: np.ndarray) -> slice:
         """The observed samples one free flight explains: after the last observed bounce
         (:func:`last_bounce`) when at least :data:`config.PHYSICS_MIN_SAMPLES` follow it, else up
         to it (the fitted flight then crosses the contact and bounces by the model)."""
-        b = last_bounce(t, p, None if self.contact == NO_CONTACT else self.contact)
-        if b is None:
-            return slice(0, len(t))
-        if len(t) - b >= config.PHYSICS_MIN_SAMPLES:
-            return slice(b, len(t))
-        start = last_bounce(t[:b], p[:b], None if self.contact == NO_CONTACT else self.contact) or 0
-        if b - start >= config.PHYSICS_MIN_SAMPLES:
-            return slice(start, b)
-        return slice(b, len(t)) if len(t) - b >= 3 else slice(0, len(t))
+        if not (type(t) is np.ndarray and type(p) is np.ndarray and t.dtype == p.dtype == np.float64):
+            t, p = np.asarray(t, dtype=np.float64), np.asarray(p, dtype=np.float64)
+        a, b = fit_window(t, p, self.contact, self._dvz, self._detect, self._min_samples)
+        return slice(a, b)
 
     def __call__(self, t_obs, p_obs, t_future) -> np.ndarray:
         t = np.asarray(t_obs, dtype=np.float64)
@@ -267,6 +311,44 @@ class PhysicsModel:
         w = self.window(t, p)
         x = self.fit(t[w], p[w])
         return self.predict(x, t[w][0], np.asarray(t_future, dtype=np.float64))
+
+
+@njit(cache=True)
+def _last_bounce(t, p, lo, hi, contact, dvz, detect):
+    """:func:`last_bounce` of samples ``lo .. hi - 1`` (``contact`` NO_CONTACT: none known):
+    the index (from ``lo``) of the first sample after the last bounce, -1 when none. The same
+    operations as the array form, so the same decisions."""
+    if hi - lo < 4:
+        return -1
+    last = -1
+    v0 = (p[lo + 1, 2] - p[lo, 2]) / (t[lo + 1] - t[lo])
+    for j in range(1, hi - lo - 1):
+        v1 = (p[lo + j + 1, 2] - p[lo + j, 2]) / (t[lo + j + 1] - t[lo + j])
+        if v1 - v0 > dvz and (contact == NO_CONTACT or p[lo + j, 2] <= contact + detect):
+            last = j
+        v0 = v1
+    return -1 if last < 0 else last + 1
+
+
+@njit(cache=True)
+def fit_window(t, p, contact, dvz, detect, min_samples):
+    """``(start, stop)`` of the samples one free flight explains (:meth:`PhysicsModel.window`,
+    thesis 2.2.3 with bounces): after the last observed bounce when at least ``min_samples``
+    follow it, else the flight before it, else what is left."""
+    n = t.shape[0]
+    b = _last_bounce(t, p, 0, n, contact, dvz, detect)
+    if b < 0:
+        return 0, n
+    if n - b >= min_samples:
+        return b, n
+    start = _last_bounce(t, p, 0, b, contact, dvz, detect)
+    if start < 0:
+        start = 0
+    if b - start >= min_samples:
+        return start, b
+    if n - b >= 3:
+        return b, n
+    return 0, n
 
 
 def last_bounce(t: np.ndarray, p: np.ndarray, contact: float | None) -> int | None:

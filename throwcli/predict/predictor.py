@@ -27,13 +27,15 @@ from throwcli import config
 from throwcli.config import PredictParams
 from throwcli.io.database import ReferenceDB
 from throwcli.predict.baselines import drag_predict
-from throwcli.predict.kernels import predict_rows, refine_alignment, window_paths
+from throwcli.predict.kernels import last_finite, match_extent, predict_rows, refine_alignment, same_rows, window_paths
 from throwcli.predict.types import Forecast
 from throwcli.predict.weights import fit_weights, weights_for
 from throwcli.stages.knn import KnnMatcher, check_observed
 
 #: Golden-section iterations of the sub-frame alignment (interval 2 * 0.618**40 ~ 1e-8 frames).
 SUBFRAME_ITERS = 40
+#: Kept reference continuations per neighbour (the k-NN's neighbours change little between frames).
+SLOTS_PER_K = 4
 
 
 def make_matcher(db: ReferenceDB, params: PredictParams, exclude=None, max_observed: int = 128,
@@ -86,17 +88,27 @@ class Predictor:
         self.matcher = make_matcher(db, params, exclude, max_observed, backend)
         self.warm_start = bool(warm_start)
         self._last = None
+        #: the last grid index the last query's aligned references reach (-1: no matches)
+        self.ref_end = -1
         self._seen = np.empty((max(int(max_observed), 2), 3))
         self._seen_n = 0
         self._cap = int(np.ceil(params.max_horizon_s * self.fps))
         k = params.k
         self._w_plain = {j: np.full(j, 1.0 / j) for j in range(1, k + 1)}
-        self._state = np.empty((k, 6))
-        self._nxt = np.zeros(k, dtype=np.int64)
+        # the references' continuations, kept between queries (each depends on its reference
+        # alone): SLOTS_PER_K * k slots, the least recently used one taken for a new reference
+        n_slots = SLOTS_PER_K * k
+        self._state = np.empty((n_slots, 6))
+        self._nxt = np.full(n_slots, -1, dtype=np.int64)
+        self._ext = np.empty((n_slots, 0, 3))
+        self._slot_of = {}
+        self._slot_ref = [-1] * n_slots
+        self._slot_age = [0] * n_slots
+        self._tick = 0
+        self._slots = np.empty(k, dtype=np.int64)
         self._base = np.empty((k, 3))
         self._zero_delta = np.zeros(k)
         self._rows = np.empty((0, 3))
-        self._ext = np.empty((k, 0, 3))
         self._g = float(config.GRAVITY_M_S2)
         self._kd = float(config.DRAG_KD_PER_M)
         contact = db.contact_z() if hasattr(db, "contact_z") else None
@@ -138,7 +150,7 @@ class Predictor:
     def _extends(self, obs, n) -> bool:
         """Whether the first rows of this observation are the previous query's observation."""
         s = self._seen_n
-        return self._last is not None and 0 < s <= n and np.array_equal(obs[:s], self._seen[:s], equal_nan=True)
+        return self._last is not None and 0 < s <= n and same_rows(obs, self._seen, s)
 
     def _remember(self, obs, n, m) -> None:
         if not self.warm_start:
@@ -158,6 +170,25 @@ class Predictor:
             self._rows = np.empty((max(n_rows, 2 * self._rows.shape[0]), 3))
         if self._ext.shape[1] < n_ext:
             self._ext = np.empty((self._ext.shape[0], max(n_ext, 2 * self._ext.shape[1]), 3))
+            self._nxt[:] = -1  # the kept continuations went with the old buffer
+
+    def _slots_for(self, traj) -> np.ndarray:
+        """The continuation slot of each matched reference (its kept one, else the least
+        recently used slot, restarted)."""
+        self._tick += 1
+        tick, slot_of, ref, age = self._tick, self._slot_of, self._slot_ref, self._slot_age
+        out = self._slots[: len(traj)]
+        for i, t in enumerate(traj.tolist()):
+            sl = slot_of.get(t)
+            if sl is None:
+                sl = min(range(len(age)), key=age.__getitem__)  # never one of this query's: they are newest
+                if ref[sl] >= 0:
+                    del slot_of[ref[sl]]
+                slot_of[t], ref[sl] = sl, t
+                self._nxt[sl] = -1
+            age[sl] = tick
+            out[i] = sl
+        return out
 
     def query(self, observed: np.ndarray, n: int | None = None, end_index: int = 0, copy: bool = True) -> Forecast:
         """Predict the frames after the first ``n`` observed positions (all rows when None).
@@ -189,15 +220,14 @@ class Predictor:
                 m = self.matcher.search(hint)
             self._remember(obs, n, m)
         if m is None or len(m) == 0:
+            self.ref_end = -1
             o = obs[:n]
             valid = np.all(np.isfinite(o), axis=1)
             idx = np.arange(n, max(cap, end_index) + 1, dtype=np.int64)
             ti = np.flatnonzero(valid)
             pos = drag_predict(ti / fps, o[valid], idx / fps)
             return Forecast(*_floor_cut(idx, pos, end_index, params.z_floor), m, True)
-        a = n - 1
-        while a >= 0 and not (np.isfinite(obs[a, 0]) and np.isfinite(obs[a, 1]) and np.isfinite(obs[a, 2])):
-            a -= 1
+        a = last_finite(obs, n)
         deltas = self.deltas
         mt = self.matcher
         dist = m.distance
@@ -205,9 +235,11 @@ class Predictor:
         if params.subframe:
             q, valid = mt.compared()
             delta, dref = refine_alignment(q, valid, mt.positions, mt.lengths, m.traj, m.shift, deltas, SUBFRAME_ITERS)
-            dist = np.where(np.isfinite(dref), dref, m.distance)
+            if params.weighted:  # the refined distances serve the weights alone
+                dist = np.where(np.isfinite(dref), dref, m.distance)
         lengths = mt.lengths
-        ref_end = int(np.max(lengths[m.traj] - 1 - m.shift))
+        ref_end, s_max, l_min = match_extent(lengths, m.traj, m.shift)
+        self.ref_end = ref_end
         mandatory = max(ref_end, end_index)
         f_last = max(mandatory, cap, n)
         anchor = obs[a].copy()
@@ -219,10 +251,11 @@ class Predictor:
         else:
             w = weights_for(dist, True) if params.weighted else self._w_plain[len(m)]
         # the continuation reads at most index floor(f_last + s + delta) + 1 of each match
-        n_ext = f_last + int(np.max(m.shift)) + 4 - int(np.min(lengths[m.traj]))
+        n_ext = f_last + s_max + 4 - l_min
         self._buffers(f_last - n + 1, max(n_ext, 2))
         kept = predict_rows(mt.positions, lengths, m.traj, m.shift, delta, w, deltas, a, anchor, n, f_last, mandatory,
-                            float(params.z_floor), fps, self._g, self._kd, self._rows, self._ext, self._state, self._nxt, self._base, self._bounce)
+                            float(params.z_floor), fps, self._g, self._kd, self._rows, self._ext, self._state, self._nxt, self._base, self._bounce,
+                            self._slots_for(m.traj))
         pos = self._rows[:kept]
         return Forecast(np.arange(n, n + kept, dtype=np.int64), (pos.copy() if copy else pos), m, False)
 

@@ -64,6 +64,7 @@ class TrajEvalResult:
 
     horizons: pd.DataFrame  # method, horizon, unit, median, p95, coverage, queries, coverage90
     ttg: pd.DataFrame  # method, ttg_s, bounce, median_m, p95_m, median_s, success, possible, queries
+    ttg_all: pd.DataFrame  # the same per (method, ttg_s), bounce or not
     raw: pd.DataFrame  # one row per query, method and horizon
     raw_ttg: pd.DataFrame
     folds: int
@@ -242,7 +243,7 @@ def evaluate_recordings(rec: Recordings, n_observed: int = 30, folds: int = 5, m
     consts = pd.DataFrame([(f, c.kd, c.prior_w, c.forget_s, c.blend, " ".join(f"{b:g}" for b in c.blend_b), c.n_bounces, -c.bounce[2, 2],
                             c.bounce[0, 0], c.bounce[1, 1], " ".join(f"{q:.2f}" for q in c.scale_q)) for f, c in fold_consts],
                           columns=["fold", "kd", "prior_w", "forget_s", "blend", "blend_by_tau", "bounces", "e_n", "bxx", "byy", "scale_q"])
-    return TrajEvalResult(_horizon_table(raw), _ttg_table(raw_ttg), raw, raw_ttg, k, time.perf_counter() - t_start,
+    return TrajEvalResult(_horizon_table(raw), _ttg_table(raw_ttg), _ttg_table(raw_ttg, pooled=True), raw, raw_ttg, k, time.perf_counter() - t_start,
                           {mth: 1e3 * float(np.median(v)) if v else np.nan for mth, v in compute.items()}, consts)
 
 
@@ -259,20 +260,25 @@ def _horizon_table(raw: pd.DataFrame) -> pd.DataFrame:
     return t.sort_values(["_o", "median"]).drop(columns="_o").reset_index(drop=True)
 
 
-def _ttg_table(raw: pd.DataFrame) -> pd.DataFrame:
+def _ttg_table(raw: pd.DataFrame, pooled: bool = False) -> pd.DataFrame:
+    """Per (method, time to go, bounce between) or, ``pooled``, per (method, time to go)."""
     out = []
-    for (method, ttg, bounce), g in raw.groupby(["method", "ttg_s", "bounce"], sort=False):
+    keys = ["method", "ttg_s"] if pooled else ["method", "ttg_s", "bounce"]
+    for key, g in raw.groupby(keys, sort=False):
+        method, ttg, bounce = key if not pooled else (*key, None)
         e = g["error_m"].to_numpy(dtype=float)
         es = g["error_s"].to_numpy(dtype=float)
         fin = np.isfinite(e)
         ok = fin & (e <= CATCH_TOL_M) & (es <= CATCH_TOL_S)
         ins = g["inside90"].dropna()
-        out.append((method, float(ttg), bool(bounce), float(np.median(e[fin])) if fin.any() else np.nan,
+        out.append((method, float(ttg), bounce if pooled else bool(bounce), float(np.median(e[fin])) if fin.any() else np.nan,
                     float(np.percentile(e[fin], 95)) if fin.any() else np.nan, float(np.median(es[fin])) if fin.any() else np.nan,
                     float(ok.mean()), float(g["possible"].astype(float).mean()), len(g), fin.mean(),
                     float(ins.astype(float).mean()) if len(ins) else np.nan))
     t = pd.DataFrame(out, columns=["method", "ttg_s", "bounce", "median_m", "p95_m", "median_s", "success", "possible", "queries", "coverage",
                                    "coverage90"])
+    if pooled:
+        return t.drop(columns="bounce").sort_values(["ttg_s", "median_m"], ascending=[False, True]).reset_index(drop=True)
     return t.sort_values(["ttg_s", "bounce", "median_m"], ascending=[False, True, True]).reset_index(drop=True)
 
 

@@ -44,6 +44,7 @@ less. The centroid bound is used only when every observed element is finite.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,7 @@ from numba import get_num_threads, njit, prange
 from throwcli import config
 from throwcli.errors import ParameterError
 from throwcli.stages.jit import twins
+from throwcli.stages.knn_bounds import box_bounds, element_boxes
 from throwcli.io.database import ReferenceDB
 
 #: The comparison modes (eq. 3.9.5 positions, eq. 3.9.11 deltas).
@@ -61,6 +63,7 @@ _REL_SLACK = 1e-9
 _ABS_SLACK = 1e-9  # metres; bounds are compared with this much tolerance
 _NO_EXCLUDE = np.zeros(0, dtype=np.int64)
 _NO_PREFIX = np.zeros((1, 1, 3))
+_NO_DIAM = np.zeros((1, 2))
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,20 @@ def _shift_range(s, m, lr, cnt, max_out):
     if cnt[m] - n_cmp > max_out:
         return i0, i1, 0
     return i0, i1, n_cmp
+
+
+@njit(cache=True, inline="always")
+def _shift_limits(cnt, m, max_out):
+    """(front, back): every admissible shift s has ``-front <= s`` and ``s <= lr - back`` (at
+    most max_out valid elements before the reference's start: ``cnt[-s] <= max_out``; after
+    its end: ``cnt[m] - cnt[lr - s] <= max_out``), so the shift loops skip the rest unvisited."""
+    front = 0
+    while front < m and cnt[front + 1] <= max_out:
+        front += 1
+    back = m
+    while back > 0 and cnt[m] - cnt[back - 1] <= max_out:
+        back -= 1
+    return front, back
 
 
 @njit(cache=True, inline="always")
@@ -207,7 +224,7 @@ def prepare_sequence(obs, n, deltas, q, valid, cnt, qp):
 
 
 @njit(cache=True, inline="always")
-def _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin):
+def _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, front, back, ub, lbmin):
     """Pass 1 for trajectory t: its smallest centroid bound over all shifts (lbmin[t]) and the
     real distance at that shift (ub[t]); both inf when no shift is admissible."""
     lr = lengths[t] - off
@@ -235,7 +252,9 @@ def _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out,
         b1 = m
         bn = m
     # shifts with part of the observation outside (at most max_out elements)
-    for s in range(-(m - 1), lr):
+    s_first = -front if -front > -(m - 1) else -(m - 1)
+    s_end = lr - back + 1 if lr - back + 1 < lr else lr
+    for s in range(s_first, s_end):
         if 0 <= s <= lr - m:
             continue
         i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
@@ -257,29 +276,87 @@ def _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out,
 
 
 @njit(cache=True, inline="always")
-def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n):
+def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, diam, front, back, best_d, best_s, best_n):
     """Pass 2 for trajectory t: its exact best shift (smallest distance, then smallest shift),
-    skipping shifts that provably cannot beat min(its best so far, upper)."""
+    skipping shifts that provably cannot beat min(its best so far, upper).
+
+    Among the shifts that keep the whole sequence inside the reference, the centroid bound
+    moves by at most ``lip = min(diam[t, 0] / m, diam[t, 1])`` per shift: the centroid of shift
+    s + 1 differs from that of s by ``(e_{s+m} - e_s) / m``, two elements of the trajectory's
+    element box (diameter ``diam[t, 0]``) that are m steps apart (each step at most
+    ``diam[t, 1]``). A bound that exceeds the cut by ``j * lip`` proves the next j shifts
+    hopeless too: they are skipped unscored."""
     lr = lengths[t] - off
     bd = np.inf
     bs = 0
     bn = 0
-    for s in range(-(m - 1), lr):
+    full_hi = lr - m  # shifts 0 .. full_hi compare the whole sequence
+    lip = 0.0
+    if use_lb:
+        lip = diam[t, 0] * inv[m]
+        if diam[t, 1] < lip:
+            lip = diam[t, 1]
+    s = -front if -front > -(m - 1) else -(m - 1)
+    s_end = lr - back + 1 if lr - back + 1 < lr else lr
+    inv_m = inv[m]
+    while s < s_end:
+        if use_lb and 0 <= s <= full_hi:
+            # the shifts that compare the whole sequence: a tight loop (no range bookkeeping;
+            # the cut changes only when this trajectory's best improves)
+            thr = bd if bd < upper else upper
+            cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
+            cut2 = cut * cut
+            while s <= full_hi and s < s_end:
+                acc = 0.0
+                for c in range(3):
+                    if deltas:
+                        rsum = db[t, m + s, c] - db[t, s, c]
+                    else:
+                        rsum = prefix[t, m + s, c] - prefix[t, s, c]
+                    diff = q_prefix[m, c] - q_prefix[0, c] - rsum
+                    acc += diff * diff
+                lb2 = acc * inv_m * inv_m
+                if lb2 > cut2:
+                    jump = 0
+                    if lip > 0.0 and s < full_hi:
+                        # margin: the skipped bounds stay above the cut by 1e-6 of the gap
+                        g = (np.sqrt(lb2) - cut) / lip * (1.0 - 1e-6)
+                        if g > 1.0:
+                            jump = int(g) - 1 if g < full_hi - s + 1.0 else full_hi - s
+                    s += 1 + jump
+                    continue
+                if thr < np.inf and _lower_bound_split(q_prefix, cnt, db, prefix, t, s, 0, m, m, deltas) > cut:
+                    s += 1
+                    continue
+                d = _exact(q, valid, db, t, s, 0, m, m, deltas, thr)
+                if d < bd:
+                    bd = d
+                    bs = s
+                    bn = m
+                    thr = bd if bd < upper else upper
+                    cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
+                    cut2 = cut * cut
+                s += 1
+            continue
         i0, i1, n_cmp = _shift_range(s, m, lr, cnt, max_out)
         if n_cmp == 0:
+            s += 1
             continue
         thr = bd if bd < upper else upper
         if use_lb and thr < np.inf:
             cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
             if _lower_bound2(q_prefix, db, prefix, t, s, i0, i1, inv[n_cmp], deltas) > cut * cut:
+                s += 1
                 continue
             if _lower_bound_split(q_prefix, cnt, db, prefix, t, s, i0, i1, n_cmp, deltas) > cut:
+                s += 1
                 continue
         d = _exact(q, valid, db, t, s, i0, i1, n_cmp, deltas, thr)
         if d < bd:
             bd = d
             bs = s
             bn = n_cmp
+        s += 1
     best_d[t] = bd
     best_s[t] = bs
     best_n[t] = bn
@@ -289,26 +366,28 @@ def _pass1(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out
     """Pass 1 of the k-NN search (thesis 3.9.1/3.9.2) over every trajectory: the bounds
     (each trajectory writes only its own slots, so the parallel twin has no race)."""
     off = 1 if deltas else 0
+    front, back = _shift_limits(cnt, m, max_out)
     for t in prange(db.shape[0]):
         if active[t] == 0:
             ub[t] = np.inf
             lbmin[t] = np.inf
             continue
-        _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, ub, lbmin)
+        _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, front, back, ub, lbmin)
 
 
-def _pass2(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, best_d, best_s, best_n):
+def _pass2(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, diam, best_d, best_s, best_n):
     """Pass 2 of the k-NN search (thesis 3.9.1/3.9.2): each trajectory's best shift, skipping
     trajectories whose lower bound cannot beat the upper bound (own slots only, as pass 1)."""
     off = 1 if deltas else 0
     up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
+    front, back = _shift_limits(cnt, m, max_out)
     for t in prange(db.shape[0]):
         if active[t] == 0 or lbmin[t] > up_cut:
             best_d[t] = np.inf
             best_s[t] = 0
             best_n[t] = 0
             continue
-        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, best_d, best_s, best_n)
+        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, diam, front, back, best_d, best_s, best_n)
 
 
 _pass1_serial, _pass1_parallel = twins(_pass1, fastmath=config.FASTMATH)
@@ -387,10 +466,13 @@ def _select(best_d, k, taken, sel):
 
 
 #: Shift evaluations (trajectories x shifts) below which the serial search is used: a short
-#: search finishes before a parallel region's threads would be woken. Measured on 2 cores with
-#: the 188-throw database (~30,000 evaluations): parallel 0.106 ms, serial 0.189 ms per frame.
-#: On a heavily loaded machine a descheduled worker can stall a parallel region for ms.
-PARALLEL_MIN_WORK = 10_000
+#: search finishes before a parallel region's threads would be woken, and a descheduled worker
+#: stalls a parallel region for milliseconds on a busy machine. Measured on 2 cores with the
+#: 188-throw database (~30,000 evaluations), warm-started searches of a growing track, median,
+#: serial and parallel in one run on a loaded machine (load ~7): deltas 0.098 / 11.8 ms,
+#: positions 0.052 / 0.026 ms. The same bound as the hybrid's HYBRID_SERIAL_MAX_REFS (2,000
+#: references of ~200 shifts).
+PARALLEL_MIN_WORK = 400_000
 
 
 def _excluded_indices(exclude, n_traj):
@@ -462,7 +544,7 @@ def require_comparable(n_valid: int, deltas: bool) -> None:
 def max_out_of_range(out_of_range_pct: float, n_valid: int) -> int:
     """How many of the ``n_valid`` compared elements may lie outside a reference:
     ``floor(P_or / 100 * n_valid)`` (thesis 3.9, eq. 3.9.8), robust to rounding."""
-    return int(np.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
+    return int(math.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
 
 
 def compared_sequence(observed: np.ndarray, deltas: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -524,6 +606,8 @@ class KnnMatcher:
         self.active[excluded] = 0
         self.parallel = parallel
         self._prefix = None
+        self._boxes = None
+        self.lbbox = np.empty(T)
         self.ub = np.empty(T)
         self.lbmin = np.empty(T)
         self.no_screen = np.full(T, -np.inf)
@@ -545,6 +629,15 @@ class KnnMatcher:
         self.q_prefix = np.zeros((n + 1, 3))
         self.inv = np.zeros(n + 1)
         self.inv[1:] = 1.0 / np.arange(1, n + 1)
+
+    def _element_boxes(self):
+        """(lo, hi, diam) of every trajectory's element box (:func:`element_boxes`), computed
+        on first use."""
+        if self._boxes is None:
+            T = self.positions.shape[0]
+            self._boxes = (np.empty((T, 3)), np.empty((T, 3)), np.empty((T, 2)))
+            element_boxes(self.positions, self.lengths, self.deltas, *self._boxes)
+        return self._boxes
 
     def _use_parallel(self, m):
         if self.parallel is not None:
@@ -615,11 +708,16 @@ class KnnMatcher:
         if use_lb and hint is not None and len(hint) >= k:
             upper = _hint_upper(q, valid, cnt, db, lengths, active, self.deltas, max_out, m,
                                 np.asarray(hint.traj, dtype=np.int64), np.asarray(hint.shift, dtype=np.int64), k, self.kbuf)
+            if upper < np.inf:
+                # no first pass: screen whole trajectories by their element boxes instead
+                box_bounds(qp, m, max_out, *self._element_boxes()[:2], active, self.lbbox)
+                lbmin = self.lbbox
         if use_lb and not upper < np.inf:
             (_pass1_parallel if par else _pass1_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, self.ub, self.lbmin)
             upper = _kth_smallest(self.ub, k, self.kbuf)
             lbmin = self.lbmin
-        (_pass2_parallel if par else _pass2_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, use_lb, upper, lbmin, self.best_d, self.best_s, self.best_n)
+        diam = self._element_boxes()[2] if use_lb else _NO_DIAM
+        (_pass2_parallel if par else _pass2_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, use_lb, upper, lbmin, diam, self.best_d, self.best_s, self.best_n)
         n_sel = _select(self.best_d, k, self.taken, self.sel)
         sel = self.sel[:n_sel].copy()
         return Matches(
@@ -627,7 +725,7 @@ class KnnMatcher:
             shift=self.best_s[sel],
             distance=self.best_d[sel],
             n_compared=self.best_n[sel],
-            ids=[self.db.ids[i] for i in sel],
+            ids=[self.db.ids[i] for i in sel.tolist()],
             mode=self.mode,
         )
 
