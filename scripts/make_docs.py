@@ -51,7 +51,7 @@ THROWCLI = [str(Path(sys.executable).with_name("throwcli")) if Path(sys.executab
 
 #: The bench runs behind docs/results.md: folder name -> throwcli bench options (after the flight).
 BENCH_RUNS = {
-    "sample_plain": ["--repeat", "100", "--cli-wall", "3"],
+    "sample_plain": ["--repeat", "100", "--cli-wall", "3", "--throughput"],
     "sample_plain_sweeps": ["--repeat", "5", "--sweeps", "all", "--sweep-repeat", "3", "--sweep-stride", "4"],
 }
 BENCH_FLIGHT = "flights/sample_plain"

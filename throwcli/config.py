@@ -268,6 +268,15 @@ SYNC_HUBER_MIN_PX: float = 0.2
 SYNC_MIN_FRAMES: int = 8
 #: bootstrap resamples of the frames for the offset's uncertainty
 SYNC_BOOTSTRAP: int = 100
+#: a 2D centre is off its camera's track when it misses the cubic through its neighbours
+#: (leave one out, in time) by more than SYNC_OUTLIER_MADS times the centres' robust noise
+#: times the prediction's noise gain, and by at least SYNC_OUTLIER_PX: a wrong circle would
+#: bend the interpolated track that the other camera's frames are triangulated with
+SYNC_OUTLIER_MADS: float = 6.0
+SYNC_OUTLIER_PX: float = 1.0
+#: the second detection pass (cameras compared at aligned times) takes each frame's right
+#: motion from a quadratic through the first pass's right centres within this many frames
+SYNC_SHIFT_FRAMES: int = 4
 
 # --- Sessions cut into throws (detect/session.py; beyond the thesis) ---------------------
 #: frames are reduced this many times (area mean) for the activity test
@@ -402,7 +411,7 @@ DB_MIN_SAMPLES: int = 2
 OBS_GRID_TOL_FRAMES: float = 0.25
 #: The physical flight model (predict.physics): RK4 step (s), Levenberg-Marquardt iterations,
 #: position noise (m) and the Magnus vector's prior scale (1/s) that weigh its ridge term.
-PHYSICS_STEP_S: float = 0.004
+PHYSICS_STEP_S: float = 0.008
 PHYSICS_ITERS: int = 12
 #: ... and from the previous frame's fit when the observation extends it.
 PHYSICS_WARM_ITERS: int = 1
