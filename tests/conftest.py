@@ -22,6 +22,23 @@ from throwcli.io.images import save_grey_bmp  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _cuda_sim_modules(session) -> set:
+    return {item.module for item in session.items if getattr(item, "module", None) is not None
+            and Path(str(item.fspath)).name == "test_cuda_sim.py"}
+
+
+def pytest_collection_finish(session):
+    # the CUDA simulator checks run in one child for minutes on one core: start it now, so it
+    # shares the machine with the other tests instead of running after them (make test's time)
+    for module in _cuda_sim_modules(session):
+        module.start_checks()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    for module in _cuda_sim_modules(session):
+        module.stop_checks()
+
+
 def make_rig(dist: bool = True) -> StereoCalibration:
     """A convergent 0.92 m stereo pair looking along -x of a z-up world (towards an incoming throw)."""
     K = np.array([[1400.0, 0.0, 1024.0], [0.0, 1400.0, 400.0], [0.0, 0.0, 1.0]])

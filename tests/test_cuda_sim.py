@@ -83,16 +83,50 @@ def _child_env() -> dict:
     return env
 
 
+#: The check child, once started: the process and the files its output goes to.
+_CHILD: dict = {}
+
+
+def start_checks() -> None:
+    """Start the check child (once). ``conftest.py`` calls this right after collection, so
+    the child (minutes in the simulator, one core) runs beside the other tests on the
+    second core instead of after them; the fixture below waits for it."""
+    if _CHILD:
+        return
+    import tempfile
+
+    out, err = tempfile.TemporaryFile(mode="w+"), tempfile.TemporaryFile(mode="w+")
+    proc = subprocess.Popen(
+        [sys.executable, "-W", "ignore::RuntimeWarning", str(HERE), "--run"],
+        env=_child_env(), stdout=out, stderr=err, text=True, cwd=str(REPO),
+    )
+    _CHILD.update(proc=proc, out=out, err=err)
+
+
+def stop_checks() -> None:
+    """Kill a child still running when the session ends early (``-x``, an interrupt)."""
+    proc = _CHILD.get("proc")
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
 @pytest.fixture(scope="module")
 def results() -> dict:
-    proc = subprocess.run(
-        [sys.executable, "-W", "ignore::RuntimeWarning", str(HERE), "--run"],
-        env=_child_env(), capture_output=True, text=True, timeout=900, cwd=str(REPO),
-    )
-    for line in proc.stdout.splitlines():
+    start_checks()
+    proc = _CHILD["proc"]
+    try:
+        rc = proc.wait(timeout=900)
+    except subprocess.TimeoutExpired:
+        stop_checks()
+        pytest.fail("the CUDA check process ran over 900 s")
+    _CHILD["out"].seek(0)
+    _CHILD["err"].seek(0)
+    stdout, stderr = _CHILD["out"].read(), _CHILD["err"].read()
+    for line in stdout.splitlines():
         if line.startswith(_MARK):
             return json.loads(line[len(_MARK):])
-    pytest.fail(f"the CUDA check process failed (rc {proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}")
+    pytest.fail(f"the CUDA check process failed (rc {rc}):\n{stdout[-3000:]}\n{stderr[-6000:]}")
 
 
 @pytest.mark.parametrize("name", CHECKS)
@@ -815,7 +849,9 @@ def _run_checks(only=None) -> dict:  # noqa: C901 - one place for all comparison
         for name in ("sample_plain", "sample_clutter"):
             fl = load_flight(REPO / "flights" / name)
             with open(REPO / "flights" / name / "truth.csv") as fh:
-                rows = list(csv.DictReader(fh))[::8]
+                # a few pairs across each flight: every device call of the sphere-bias fit is
+                # a Python call in the simulator (the whole check must stay affordable in make test)
+                rows = list(csv.DictReader(fh))[::22]
             uv = np.array([[float(r[k]) for k in ("left_u", "left_v", "right_u", "right_v")] for r in rows])
             uv[:, 2] += 0.37
             cases.append((name, fl.calibration, uv, fl.settings.ball_radius_m))
@@ -944,7 +980,14 @@ def _run_checks(only=None) -> dict:  # noqa: C901 - one place for all comparison
     import time
 
     checks = locals()
+    import gc
+
     for name in only or CHECKS:
+        # the simulator allocates a Python thread and frames per simulated thread; with the
+        # compiler's objects of a cold Numba cache alive, every cyclic collection walks them
+        # all (observed: a check 25x slower after the others than alone): freeze what exists
+        gc.collect()
+        gc.freeze()
         t0 = time.perf_counter()
         try:
             checks[name]()
