@@ -27,6 +27,11 @@ def _cuda_sim_modules(session) -> set:
             and Path(str(item.fspath)).name == "test_cuda_sim.py"}
 
 
+def pytest_collection_modifyitems(session, config, items):
+    # ... and run its tests last, so that the other tests fill the time the child takes
+    items.sort(key=lambda item: Path(str(item.fspath)).name == "test_cuda_sim.py")
+
+
 def pytest_collection_finish(session):
     # the CUDA simulator checks run in one child for minutes on one core: start it now, so it
     # shares the machine with the other tests instead of running after them (make test's time)

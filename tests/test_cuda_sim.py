@@ -83,50 +83,60 @@ def _child_env() -> dict:
     return env
 
 
-#: The check child, once started: the process and the files its output goes to.
-_CHILD: dict = {}
+#: Checks run in a child of their own: each is seconds alone but minutes after the others in
+#: one simulator process (state the simulator accumulates), and the two children share the
+#: machine's two cores with the rest of the suite.
+_ALONE = ("ransac_1024_trials", "device_triangulation")
+#: The check children, once started: (process, stdout file, stderr file) each.
+_CHILDREN: list = []
 
 
 def start_checks() -> None:
-    """Start the check child (once). ``conftest.py`` calls this right after collection, so
-    the child (minutes in the simulator, one core) runs beside the other tests on the
-    second core instead of after them; the fixture below waits for it."""
-    if _CHILD:
+    """Start the check children (once). ``conftest.py`` calls this right after collection and
+    runs this module's tests last, so the children (minutes in the simulator) run beside the
+    other tests instead of after them; the fixture below waits for them."""
+    if _CHILDREN:
         return
     import tempfile
 
-    out, err = tempfile.TemporaryFile(mode="w+"), tempfile.TemporaryFile(mode="w+")
-    proc = subprocess.Popen(
-        [sys.executable, "-W", "ignore::RuntimeWarning", str(HERE), "--run"],
-        env=_child_env(), stdout=out, stderr=err, text=True, cwd=str(REPO),
-    )
-    _CHILD.update(proc=proc, out=out, err=err)
+    env = _child_env()
+    for names in (list(_ALONE), [c for c in CHECKS if c not in _ALONE]):
+        out, err = tempfile.TemporaryFile(mode="w+"), tempfile.TemporaryFile(mode="w+")
+        proc = subprocess.Popen(
+            [sys.executable, "-W", "ignore::RuntimeWarning", str(HERE), "--run", *names],
+            env=env, stdout=out, stderr=err, text=True, cwd=str(REPO),
+        )
+        _CHILDREN.append((proc, out, err))
 
 
 def stop_checks() -> None:
-    """Kill a child still running when the session ends early (``-x``, an interrupt)."""
-    proc = _CHILD.get("proc")
-    if proc is not None and proc.poll() is None:
-        proc.kill()
-        proc.wait()
+    """Kill children still running when the session ends early (``-x``, an interrupt)."""
+    for proc, _, _ in _CHILDREN:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 @pytest.fixture(scope="module")
 def results() -> dict:
     start_checks()
-    proc = _CHILD["proc"]
-    try:
-        rc = proc.wait(timeout=900)
-    except subprocess.TimeoutExpired:
-        stop_checks()
-        pytest.fail("the CUDA check process ran over 900 s")
-    _CHILD["out"].seek(0)
-    _CHILD["err"].seek(0)
-    stdout, stderr = _CHILD["out"].read(), _CHILD["err"].read()
-    for line in stdout.splitlines():
-        if line.startswith(_MARK):
-            return json.loads(line[len(_MARK):])
-    pytest.fail(f"the CUDA check process failed (rc {rc}):\n{stdout[-3000:]}\n{stderr[-6000:]}")
+    merged: dict = {"checks": {}, "counts": {}}
+    for proc, out, err in _CHILDREN:
+        try:
+            rc = proc.wait(timeout=900)
+        except subprocess.TimeoutExpired:
+            stop_checks()
+            pytest.fail("a CUDA check process ran over 900 s")
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+        part = next((json.loads(line[len(_MARK):]) for line in stdout.splitlines() if line.startswith(_MARK)), None)
+        if part is None:
+            pytest.fail(f"a CUDA check process failed (rc {rc}):\n{stdout[-3000:]}\n{stderr[-6000:]}")
+        merged["sim"] = part["sim"]
+        merged["checks"].update(part["checks"])
+        merged["counts"].update(part["counts"])
+    return merged
 
 
 @pytest.mark.parametrize("name", CHECKS)
@@ -862,7 +872,7 @@ def _run_checks(only=None) -> dict:  # noqa: C901 - one place for all comparison
         for tag, cl, cr in (("rational+tilt", Camera(K1, rat), Camera(K2, rat[:8])),
                             ("fisheye", Camera(K1, fish, "fisheye"), Camera(K2, fish * 0.8, "fisheye"))):
             calib = StereoCalibration(base.image_size, cl, cr, base.R, base.T, T_world_left=base.T_world_left)
-            cases.append((tag, calib, cases[0][2], cases[0][3]))
+            cases.append((tag, calib, cases[0][2][:2], cases[0][3]))
         for tag, calib, uv, radius in cases:
             rig = StereoRig(calib)
             mats, dists = S.rig_arrays(rig)
