@@ -466,3 +466,75 @@ def test_edges_frames_equal_each_frames_pair(mode, auto):
     assert c.min() > 0
     with pytest.raises(ParameterError):
         edges_frames(subs[:3], None, offs[:3], lows[:3], highs[:3], auto, ws)
+
+
+# ---- auto mode: NMS and hysteresis limited to the annulus' box ---------------------------
+def _numpy_annulus(points, edges, gate):
+    """The annulus gate from its definition (``r_in^2 <= d^2 <= r_out^2``, float64)."""
+    cx, cy, rin, rout = gate
+    if not rout > 0:
+        return points, edges
+    d2 = (points[:, 0] - cx) ** 2 + (points[:, 1] - cy) ** 2
+    keep = (d2 >= (rin * rin if rin > 0 else 0.0)) & (d2 <= rout * rout)
+    edges = edges.copy()
+    edges[points[~keep, 1], points[~keep, 0]] = 0
+    return points[keep], edges
+
+
+def _box_cases():
+    """Images with long weak chains (smoothed noise, clutter) and annuli of every kind:
+    small boxes cutting through edges, at and beyond the borders, empty, huge, NaN."""
+    rng = np.random.default_rng(11)
+    f, b = ball_frame(seed=4)
+    smooth = cv2.GaussianBlur(rng.integers(0, 256, (120, 150)).astype(np.uint8), (9, 9), 3)
+    cases = []
+    for img in (f, naive_subtract(f, b, 0, 0), smooth):
+        h, w = img.shape
+        for _ in range(14):
+            cx, cy = rng.uniform(-20, w + 20), rng.uniform(-20, h + 20)
+            rout = rng.uniform(3, 60)
+            cases.append((img, (cx, cy, rng.uniform(0, rout), rout)))
+        cases += [(img, (w / 2, h / 2, 0.0, 1e6)), (img, (-500.0, 10.0, 0.0, 30.0)),
+                  (img, (np.nan, 10.0, 0.0, 30.0)), (img, (10.0, 10.0, 0.0, np.inf)),
+                  (img, (w / 2, h / 2, 5.0, 0.0))]
+    return cases
+
+
+def test_auto_box_path_equals_whole_image_then_annulus():
+    """In auto mode the annulus limits NMS and hysteresis to its box: the points and edges
+    are exactly the whole image's Canny followed by the annulus, also where an edge in the
+    box is connected to its strong pixels only outside the box, and with row bands."""
+    searched = 0
+    for img, gate in _box_cases():
+        h, w = img.shape
+        pair = np.ascontiguousarray(np.stack([img, img[::-1]]))
+        gates = np.array([gate, (w - 1 - gate[0], h - 1 - gate[1], gate[2], gate[3])])
+        for bands in (None, 3):
+            ws = CannyWorkspace(h, w, 2)
+            ws.force_bands = bands
+            full_e, full_p, full_n = (a.copy() for a in edges_pair(pair, None, np.zeros((2, 2), int),
+                                                                   [0, 0], [0, 0], True, ws))
+            e, p, n = edges_pair(pair, None, np.zeros((2, 2), int), [0, 0], [0, 0], True, ws, annulus=gates)
+            for k in range(2):
+                ref_p, ref_e = _numpy_annulus(full_p[k, : full_n[k]], full_e[k], gates[k])
+                np.testing.assert_array_equal(p[k, : n[k]], ref_p)
+                np.testing.assert_array_equal(e[k], ref_e)
+                # an edge pixel of the box whose strong pixels all lie outside the box
+                searched += _edges_needing_outside(full_e[k], img if k == 0 else img[::-1], gates[k], ws.used[k])
+    assert searched > 0
+
+
+def _edges_needing_outside(edges, img, gate, used):
+    """How many edge pixels in ``gate``'s box are not connected to a strong pixel of the
+    box through edge pixels of the box (so the box alone would lose them)."""
+    from throwcli.stages.roi import annulus_box
+
+    r0, r1, c0, c1 = annulus_box(np.asarray(gate, float), *edges.shape)
+    if r0 < 0 or r1 <= r0 or c1 <= c0:
+        return 0
+    mag = naive_magnitude(img)
+    box = edges[r0:r1, c0:c1] > 0
+    strong = box & (mag[r0:r1, c0:c1] > used[1])
+    n, lab = cv2.connectedComponents(box.astype(np.uint8), connectivity=8)
+    ok = np.isin(lab, np.unique(lab[strong]))
+    return int(np.count_nonzero(box & ~ok))

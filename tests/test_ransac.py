@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from naive_circles import (
     canny_points,
+    circle_pixels_ref,
     circumcircle_ref,
     lsq_circle_ref,
     random_index_ref,
@@ -268,3 +269,65 @@ def test_many_frames_per_call_equal_each_frames_pair():
         np.testing.assert_array_equal(out[i], ref)
         np.testing.assert_array_equal(ws.scores[2 * s * 256: (2 * s + 2) * 256], one.scores[:512])
     assert len({tuple(out[k, :3]) for k in range(6)}) == 6
+
+
+# --- pruned trials (RansacWorkspace.prune): the same winner, scores completed on demand ----
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_pruned_trials_keep_the_winner_and_complete_to_the_full_scores(seed):
+    from throwcli.stages.ransac import PRUNED, complete_scores, ransac_candidates
+
+    e0, p0, *_ = _noisy(20 + seed)
+    e1, p1, *_ = _noisy(30 + seed, r=31.0)
+    n = max(len(p0), len(p1))
+    pts = np.zeros((2, n, 2), np.int32)
+    pts[0, : len(p0)] = p0
+    pts[1, : len(p1)] = p1
+    npts = np.array([len(p0), len(p1)])
+    args = (pts, npts, np.stack([e0, e1]), np.array([20.0, 24.0]), np.array([34.0, 38.0]))
+    n0 = numba.get_num_threads()
+    try:
+        for threads in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            numba.set_num_threads(threads)  # the pruning runs per image: threads <= images
+            plain = RansacWorkspace(e0.shape, 1024)
+            pruned = RansacWorkspace(e0.shape, 1024)
+            pruned.prune = True
+            a = ransac_pair(*args, trials=1024, seed=seed, workspace=plain).copy()
+            b = ransac_pair(*args, trials=1024, seed=seed, workspace=pruned).copy()
+            np.testing.assert_array_equal(a, b)
+            ref = plain.scores[:2048].copy()  # every trial counted (checked against numpy above)
+            s = pruned.scores[:2048].copy()
+            cut = s == PRUNED
+            assert cut.sum() > 200  # most trials stop early
+            np.testing.assert_array_equal(s[~cut], ref[~cut])
+            for i in range(2):  # a pruned trial could not beat an earlier one
+                r, c = ref[i * 1024: (i + 1) * 1024], cut[i * 1024: (i + 1) * 1024]
+                best_before = np.maximum.accumulate(np.concatenate([[-1], r[:-1]]))
+                assert np.all(r[c] <= best_before[c])
+            ca = ransac_candidates(pts, npts, args[3], args[4], seed, plain, 1024)
+            cb = ransac_candidates(pts, npts, args[3], args[4], seed, pruned, 1024)  # completes them
+            np.testing.assert_array_equal(pruned.scores[:2048], ref)
+            for x, y in zip(ca, cb):
+                np.testing.assert_array_equal(x, y)
+            complete_scores(pts, npts, lambda i: stream_key(seed_to_u64(seed), np.uint64(i)), pruned.scores,
+                            1024, pruned.mask, pruned.stamp)  # nothing left to do
+            np.testing.assert_array_equal(pruned.scores[:2048], ref)
+    finally:
+        numba.set_num_threads(n0)
+
+
+def test_bounded_count_equals_the_drawn_circle_count():
+    """count_hits_bounded: the numpy count of the drawn pixels on the mask, or PRUNED only
+    where that count is <= best."""
+    from throwcli.stages.ransac import PRUNED, count_hits_bounded
+
+    rng = np.random.default_rng(3)
+    mask = (rng.random((70, 90)) < 0.6).astype(np.int32) * 7
+    for _ in range(300):
+        cx, cy, r = rng.uniform(-10, 100), rng.uniform(-10, 80), rng.uniform(1, 50)
+        pix = circle_pixels_ref(cx, cy, r, "pythagoras")
+        ok = (pix[:, 0] >= 0) & (pix[:, 0] < 90) & (pix[:, 1] >= 0) & (pix[:, 1] < 70)
+        true = int((mask[pix[ok, 1], pix[ok, 0]] == 7).sum())
+        assert count_hits_bounded(cx, cy, r, mask, np.int32(7), -1) == true
+        for best in (0, true - 3, true - 1, true, true + 1, true + 20):
+            got = count_hits_bounded(cx, cy, r, mask, np.int32(7), best)
+            assert got == true or (got == PRUNED and true <= best), (cx, cy, r, best, got, true)

@@ -39,6 +39,8 @@ class CpuImpl(FrameImpl):
             from throwcli.stages.ransac import RansacWorkspace
 
             self.ransac_ws = RansacWorkspace((h, w), trials=self.params.trials, images=2)
+            # the same circles, fewer pixels counted; candidates() completes the scores
+            self.ransac_ws.prune = True
         else:
             from throwcli.stages.hough import HoughWorkspace
 
@@ -126,10 +128,14 @@ class CpuImpl(FrameImpl):
 
 
 class _Scores:
-    """One frame's slice of a many-frame RANSAC workspace (what :func:`ransac_candidates` reads)."""
+    """One frame's slice of a many-frame RANSAC workspace (what :func:`ransac_candidates` reads:
+    the scores, and the stamp masks that complete pruned ones)."""
 
-    def __init__(self, scores):
-        self.scores = scores
+    def __init__(self, ws, images: slice, trials: int):
+        self.scores = ws.scores[images.start * trials: images.stop * trials]
+        self.mask = ws.mask[images]
+        self.stamp = ws.stamp
+        self.prune = ws.prune
 
 
 class FrameSlot(FrameImpl):
@@ -160,7 +166,7 @@ class FrameSlot(FrameImpl):
         i = slice(2 * self.s, 2 * self.s + 2)
         t = f.trials
         return ransac_candidates(f.points[i], f.n_points[i], f.rmins[i], f.rmaxs[i], frame_seed(f.params.seed, frame),
-                                 _Scores(f.ransac_ws.scores[2 * self.s * t: (2 * self.s + 2) * t]), t, kmax)
+                                 _Scores(f.ransac_ws, i, t), t, kmax)
 
 
 class CpuFrames:
@@ -207,6 +213,7 @@ class CpuFrames:
         self.gate_auto = config.gate_auto_params()
         self.ws = CannyWorkspace(h, w, m)
         self.ransac_ws = RansacWorkspace((h, w), trials=self.trials, images=m)
+        self.ransac_ws.prune = True  # as CpuImpl's: FrameSlot.candidates completes the scores
         self.slots = [FrameSlot(setup, self, s) for s in range(n)]
         self.edges = self.points = self.n_points = None
 

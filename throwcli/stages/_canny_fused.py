@@ -5,7 +5,10 @@ above and below it (its halo) instead of reading another band's results, so band
 share writable memory and the output does not depend on the number of bands or threads.
 Per band: subtract -> blur into a band buffer, then Sobel + magnitude + NMS streaming
 through three-row ring buffers; per image: thresholds (auto), hysteresis, output, and the
-pipeline's optional edge gates, all inside one parallel region.
+pipeline's optional edge gates, all inside one parallel region. With automatic thresholds
+the bands keep the image's |G|^2 and NMS sectors and build the histogram; NMS and
+hysteresis follow per image once the thresholds are known, on the predicted annulus' box
+alone when the annulus gate follows (the same points: :mod:`throwcli.stages._canny_hysteresis`).
 """
 
 from __future__ import annotations
@@ -13,30 +16,35 @@ from __future__ import annotations
 
 from numba import njit, prange
 
-from throwcli.stages._canny_hysteresis import emit_points, grow_edges
+from throwcli.stages._canny_hysteresis import edges_in_box, emit_points, grow_edges
 from throwcli.stages._canny_kernels import (
     blur_band,
-    classify_row,
     hist_row,
     nms_row,
-    nms_row_mag,
+    nms_sectors,
     sobel_row,
+    sobel_sector_row,
 )
 from throwcli.stages._canny_thresholds import auto_from_hist, sq_threshold
 from throwcli.stages.background import gate_points, subtract_row
 from throwcli.stages.jit import twin
-from throwcli.stages.roi import annulus_filter
+from throwcli.stages.roi import annulus_box, annulus_filter
 
 
 @njit(cache=True, nogil=True)
 def band(src, bg, xo, yo, use_bg, r0, r1, subbuf, soffb, blurbuf, boff,
-         gxr, gyr, magr, tops, auto, lo2, hi2, mapp, queue, qbase, nmsmag, hist, hrow):
+         gxr, gyr, magr, tops, auto, lo2, hi2, mapp, queue, qbase, magp, sectors, rowtop,
+         hist, hrow):
     """Fused thesis 3.4 + 3.5.1-3.5.3 for image rows [r0, r1) of one image.
 
-    Background subtraction and blur fill a band buffer (with a 2-row halo), then Sobel,
-    |G|^2 and NMS stream through 3-row rings. Fixed thresholds: writes map rows and
-    queues strong pixels at ``queue[qbase:]``; auto: writes NMS |G|^2 rows and the band's
-    |G| histogram. Touches only its own rows of shared arrays. Returns the strong count.
+    Background subtraction and blur fill a band buffer (with a 2-row halo). Fixed
+    thresholds: Sobel, |G|^2 and NMS stream through 3-row rings, writing map rows and
+    queueing strong pixels at ``queue[qbase:]``. Auto: the thresholds are known only after
+    the whole histogram, so Sobel writes the band's rows of the image's NMS sectors
+    (``sectors``), padded |G|^2 (``magp``) and row maxima (``rowtop``), and adds them
+    to the band's |G| histogram; NMS runs afterwards on the pixels above the low threshold
+    alone (:func:`finish_image`). Touches only its own rows of shared arrays. Returns the
+    strong count (0 in auto mode).
     """
     h, w = src.shape
     b0 = max(0, r0 - 2)
@@ -51,6 +59,13 @@ def band(src, bg, xo, yo, use_bg, r0, r1, subbuf, soffb, blurbuf, boff,
         blur_band(src, 0, h, b0, b1, blurbuf, boff)
     if auto:
         hist[:] = 0
+        for r in range(r0, r1):
+            ru = max(r - 1, 0) - b0 + boff
+            rd = min(r + 1, h - 1) - b0 + boff
+            rowtop[r] = sobel_sector_row(blurbuf[ru], blurbuf[r - b0 + boff], blurbuf[rd],
+                                         sectors[r], magp[r + 1])
+            hist_row(magp[r + 1], hrow, hist)
+        return 0
     W = w + 2
     qn = qbase
     for r in range(r0 - 1, r1 + 1):
@@ -60,8 +75,6 @@ def band(src, bg, xo, yo, use_bg, r0, r1, subbuf, soffb, blurbuf, boff,
             rd = min(r + 1, h - 1) - b0 + boff
             tops[slot] = sobel_row(blurbuf[ru], blurbuf[r - b0 + boff], blurbuf[rd],
                                    gxr[slot], gyr[slot], magr[slot])
-            if auto and r >= r0 and r < r1:
-                hist_row(magr[slot], hrow, hist)
         else:
             magr[slot, :] = 0
             tops[slot] = 0
@@ -70,10 +83,7 @@ def band(src, bg, xo, yo, use_bg, r0, r1, subbuf, soffb, blurbuf, boff,
             sp = (rn + 2) % 3
             sa = (rn + 3) % 3
             sn = (rn + 4) % 3
-            if auto:
-                nms_row_mag(magr[sp], magr[sa], magr[sn], gxr[sa], gyr[sa], mapp[rn + 1],
-                            nmsmag[rn])
-            elif tops[sa] <= lo2:
+            if tops[sa] <= lo2:
                 mapp[rn + 1, 1 : w + 1] = 0  # nothing above low: no NMS needed
             else:
                 qn = nms_row(magr[sp], magr[sa], magr[sn], gxr[sa], gyr[sa],
@@ -82,9 +92,15 @@ def band(src, bg, xo, yo, use_bg, r0, r1, subbuf, soffb, blurbuf, boff,
 
 
 @njit(cache=True, nogil=True)
-def finish_image(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue, strong, nmsmag,
-                 hist, histsum, tmp, cnt, edges, points, used):
-    """Per image: thresholds (auto), strong queue in raster order, hysteresis, output."""
+def finish_image(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue, strong, magp,
+                 sectors, rowtop, hist, histsum, tmp, cnt, edges, points, used, ann_on, gates):
+    """Per image: thresholds (auto), strong queue in raster order, hysteresis, output.
+
+    In auto mode with an annulus gate (``ann_on`` and ``gates[k]``) NMS and hysteresis
+    run on the annulus' box (:func:`~throwcli.stages.roi.annulus_box`,
+    :func:`~throwcli.stages._canny_hysteresis.edges_in_box`): the points the annulus then
+    keeps are exactly the whole image's.
+    """
     W = w + 2
     if auto:
         hs = histsum[k]
@@ -99,10 +115,13 @@ def finish_image(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue, stron
         used[k, 1] = hi
         lo2 = sq_threshold(lo)
         hi2 = sq_threshold(hi)
-        qn = 0
-        for r in range(h):
-            qn = classify_row(nmsmag[k, r], lo2, hi2, mapp[k, r + 1], queue[k], qn,
-                              (r + 1) * W + 1)
+        r0, r1, c0, c1 = annulus_box(gates[k], h, w)
+        if ann_on and r0 >= 0:
+            n = edges_in_box(magp[k], sectors[k], rowtop[k], lo2, hi2, r0, r1, c0, c1,
+                             mapp[k], queue[k], tmp[k])
+            return emit_points(queue[k], n, W, edges[k], points[k], tmp[k], cnt[k])
+        qn = nms_sectors(magp[k], sectors[k], rowtop[k], lo2, hi2, 0, h, 0, w, mapp[k],
+                        queue[k], 0)
     else:
         used[k, 0] = lows[k]
         used[k, 1] = highs[k]
@@ -122,7 +141,7 @@ def finish_image(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue, stron
 
 @njit(cache=True, nogil=True)
 def band_task(t, nb, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf, blurbuf,
-              gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, strong):
+              gxr, gyr, magr, tops, mapp, queue, magp, sectors, rowtop, hist, hrow, strong):
     k = t // nb
     b = t % nb
     h, w = subs.shape[1], subs.shape[2]
@@ -134,28 +153,31 @@ def band_task(t, nb, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf,
     strong[t] = band(subs[k], bg, offsets[k, 0], offsets[k, 1], use_bg, r0, r1,
                      subbuf[k], r0 + 6 * b, blurbuf[k], r0 + 4 * b,
                      gxr[t], gyr[t], magr[t], tops[t], auto, lo2, hi2, mapp[k], queue[k],
-                     r0 * w, nmsmag[k], hist[t], hrow[t])
+                     r0 * w, magp[k], sectors[k], rowtop[k], hist[t], hrow[t])
 
 
 @njit(cache=True, nogil=True)
 def post_gates(k, gate_on, gsubs, gbgl, gbgr, goffs, tau9, gband, gmasks, ann_on, gates,
                edges, points, n):
-    """The edge gates of image ``k`` after its Canny, in the order the pipeline applies
-    them: the background-change boundary (:func:`~throwcli.stages.background.gate_points`),
-    then the predicted annulus (:func:`~throwcli.stages.roi.annulus_filter`)."""
+    """The edge gates of image ``k`` after its Canny: the points and edges of the
+    background-change boundary (:func:`~throwcli.stages.background.gate_points`) followed
+    by the predicted annulus (:func:`~throwcli.stages.roi.annulus_filter`), the order the
+    pipeline defines. Each gate keeps a point on a test of that point alone and keeps the
+    raster order, so the annulus runs first: the same points and edges, and the costly
+    gate sees only the few points near the prediction instead of the whole frame's."""
+    if ann_on and gates[k, 3] > 0.0:
+        n = annulus_filter(points[k], n, edges[k], gates[k, 0], gates[k, 1], gates[k, 2],
+                           gates[k, 3])
     if gate_on:
         bg = gbgl if k % 2 == 0 else gbgr
         n = gate_points(gsubs[k], bg, goffs[k, 0], goffs[k, 1], tau9, points[k], n,
                         gmasks[k], edges[k], gband)
-    if ann_on and gates[k, 3] > 0.0:
-        n = annulus_filter(points[k], n, edges[k], gates[k, 0], gates[k, 1], gates[k, 2],
-                           gates[k, 3])
     return n
 
 
 def _run(n_img, nb, subs, bgl, bgr, offsets, use_bg, auto, auto_params, lows, highs,
-        subbuf, blurbuf, gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, histsum,
-        strong, tmp, cnt, edges, points, n_points, used,
+        subbuf, blurbuf, gxr, gyr, magr, tops, mapp, queue, magp, sectors, rowtop, hist, hrow,
+        histsum, strong, tmp, cnt, edges, points, n_points, used,
         gate_on, gbgl, gbgr, goffs, tau9, gband, gmasks, ann_on, gates):
     """Background subtraction + Canny for ``n_img`` images (thesis 3.4, 3.5), then the
     optional edge gates of the pipeline per image (``gate_on``, ``ann_on``).
@@ -168,18 +190,22 @@ def _run(n_img, nb, subs, bgl, bgr, offsets, use_bg, auto, auto_params, lows, hi
     if nb == 1:
         for k in prange(n_img):
             band_task(k, 1, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf,
-                      blurbuf, gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, strong)
+                      blurbuf, gxr, gyr, magr, tops, mapp, queue, magp, sectors, rowtop, hist, hrow,
+                      strong)
             n = finish_image(k, 1, h, w, auto, auto_params, lows, highs, mapp, queue,
-                             strong, nmsmag, hist, histsum, tmp, cnt, edges, points, used)
+                             strong, magp, sectors, rowtop, hist, histsum, tmp, cnt, edges,
+                             points, used, ann_on, gates)
             n_points[k] = post_gates(k, gate_on, subs, gbgl, gbgr, goffs, tau9, gband, gmasks,
                                      ann_on, gates, edges, points, n)
     else:
         for t in prange(n_img * nb):
             band_task(t, nb, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, subbuf,
-                      blurbuf, gxr, gyr, magr, tops, mapp, queue, nmsmag, hist, hrow, strong)
+                      blurbuf, gxr, gyr, magr, tops, mapp, queue, magp, sectors, rowtop, hist, hrow,
+                      strong)
         for k in prange(n_img):
             n = finish_image(k, nb, h, w, auto, auto_params, lows, highs, mapp, queue,
-                             strong, nmsmag, hist, histsum, tmp, cnt, edges, points, used)
+                             strong, magp, sectors, rowtop, hist, histsum, tmp, cnt, edges,
+                             points, used, ann_on, gates)
             n_points[k] = post_gates(k, gate_on, subs, gbgl, gbgr, goffs, tau9, gband, gmasks,
                                      ann_on, gates, edges, points, n)
 

@@ -107,6 +107,61 @@ def sobel_row(u, c, d, gx, gy, mag):
     return max(top, mag[1], mag[w])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _sector(xs, ys):
+    """The NMS sector of a gradient (thesis 3.5.3; see :func:`sobel_sector_row`)."""
+    x = np.int32(abs(xs))
+    y = np.int32(abs(ys)) << 15
+    tg22x = x * np.int32(TG22_Q15)
+    tg67x = tg22x + (x << 16)
+    diag = np.uint8(2) + np.uint8((xs ^ ys) < 0)
+    return np.uint8(0) if y < tg22x else (np.uint8(1) if y > tg67x else diag)
+
+
+@njit(cache=True, nogil=True)
+def _sector_px(u, c, d, jl, j, jr, sector, mag):
+    """One border pixel of :func:`sobel_sector_row` (thesis 3.5.2, replicated columns)."""
+    x = (
+        (np.int32(u[jr]) - np.int32(u[jl]))
+        + 2 * (np.int32(c[jr]) - np.int32(c[jl]))
+        + (np.int32(d[jr]) - np.int32(d[jl]))
+    )
+    y = (
+        (np.int32(d[jl]) + 2 * np.int32(d[j]) + np.int32(d[jr]))
+        - (np.int32(u[jl]) + 2 * np.int32(u[j]) + np.int32(u[jr]))
+    )
+    mag[j + 1] = x * x + y * y
+    sector[j] = _sector(x, y)
+
+
+@njit(cache=True, nogil=True)
+def sobel_sector_row(u, c, d, sector, mag):
+    """:func:`sobel_row` keeping, instead of Gx and Gy, each pixel's NMS sector (thesis
+    3.5.3: 0 horizontal, 1 vertical, 2 the diagonal where Gx and Gy share a sign, 3 the
+    other; OpenCV's Q15 test as in :func:`nms_map_row`), one byte a pixel: what auto mode
+    keeps of a whole image until its thresholds are known. Returns the row's largest
+    |G|^2."""
+    w = c.shape[0]
+    _sector_px(u, c, d, 0, 0, 1, sector, mag)
+    top = np.int32(0)
+    for j in range(1, w - 1):
+        x = (
+            (np.int32(u[j + 1]) - np.int32(u[j - 1]))
+            + 2 * (np.int32(c[j + 1]) - np.int32(c[j - 1]))
+            + (np.int32(d[j + 1]) - np.int32(d[j - 1]))
+        )
+        y = (
+            (np.int32(d[j - 1]) + 2 * np.int32(d[j]) + np.int32(d[j + 1]))
+            - (np.int32(u[j - 1]) + 2 * np.int32(u[j]) + np.int32(u[j + 1]))
+        )
+        mm = np.int32(x * x + y * y)
+        mag[j + 1] = mm
+        top = max(top, mm)
+        sector[j] = _sector(x, y)
+    _sector_px(u, c, d, w - 2, w - 1, w - 1, sector, mag)
+    return max(top, mag[1], mag[w])
+
+
 @njit(cache=True, nogil=True)
 def _push_strong(maprow, w, queue, qn, pbase):
     for j in range(w):
@@ -167,34 +222,75 @@ def nms_row(mp, ma, mn, gx, gy, lo2, hi2, maprow, queue, qn, pbase):
     return _push_strong(maprow, gx.shape[0], queue, qn, pbase)
 
 
-@njit(cache=True, nogil=True)
-def nms_row_mag(mp, ma, mn, gx, gy, maprow, out):
-    """NMS of one row keeping |G|^2 of the local maxima (0 elsewhere); for auto mode,
-    where the thresholds are known only after the whole |G| histogram.
+@njit(cache=True, nogil=True, inline="always")
+def nms_code(mf, p, W, sector, hi):
+    """The map code (0, :data:`WEAK` or :data:`EDGE`) of the pixel at padded linear index
+    ``p`` whose ``|G|^2 = mf[p]`` is above the low threshold: the comparisons and ties of
+    :func:`nms_map_row` (thesis 3.5.3, eq. 3.5.5) in the pixel's ``sector``
+    (:func:`sobel_sector_row`), written with branches for the few pixels that reach it.
+    ``mf``: the padded |G|^2 image flattened (row length ``W``)."""
+    m = mf[p]
+    if sector == 0:
+        keep = m > mf[p - 1] and m >= mf[p + 1]
+    elif sector == 1:
+        keep = m > mf[p - W] and m >= mf[p + W]
+    elif sector == 2:
+        keep = m > mf[p - W - 1] and m > mf[p + W + 1]
+    else:
+        keep = m > mf[p - W + 1] and m > mf[p + W - 1]
+    if not keep:
+        return np.uint8(0)
+    return np.uint8(EDGE) if m > hi else np.uint8(WEAK)
 
-    The same sector test as :func:`nms_map_row` with ``low = 0`` (a local maximum needs
-    ``|G|^2 > 0``), written straight to ``out`` instead of through a map row and a
-    second pass. ``maprow`` is not used (kept for the callers' signature).
-    """
-    w = gx.shape[0]
-    for j in range(w):
+
+@njit(cache=True, nogil=True)
+def nms_sector_row(mp, ma, mn, sector, lo2, hi2, maprow, c0, c1):
+    """:func:`nms_map_row` over columns ``[c0, c1)`` from the pixels' sectors
+    (:func:`sobel_sector_row`) instead of their gradients: the same comparisons, ties and
+    codes, as selects so that the loop vectorises. Returns the number of strong pixels."""
+    lo = np.int32(lo2)
+    hi = np.int32(hi2)
+    n_strong = 0
+    for j in range(c0, c1):
         m = ma[j + 1]
-        xs = gx[j]
-        ys = gy[j]
-        x = np.int32(abs(xs))
-        y = np.int32(abs(ys)) << 15
-        tg22x = x * np.int32(TG22_Q15)
-        tg67x = tg22x + (x << 16)
-        horiz = y < tg22x
-        vert = y > tg67x
-        pos = (xs ^ ys) >= 0
-        d_a = mp[j] if pos else mp[j + 2]
-        d_b = mn[j + 2] if pos else mn[j]
-        a = ma[j] if horiz else (mp[j + 1] if vert else d_a)
-        b = ma[j + 2] if horiz else (mn[j + 1] if vert else d_b)
-        tie = np.int32(1) if (horiz or vert) else np.int32(0)
-        keep = (m > a) & (m > b - tie) & (m > 0)
-        out[j] = m if keep else np.int32(0)
+        s = sector[j]
+        d_a = mp[j] if s == 2 else mp[j + 2]
+        d_b = mn[j + 2] if s == 2 else mn[j]
+        a = ma[j] if s == 0 else (mp[j + 1] if s == 1 else d_a)
+        b = ma[j + 2] if s == 0 else (mn[j + 1] if s == 1 else d_b)
+        tie = np.int32(1) if s < 2 else np.int32(0)
+        keep = (m > a) & (m > b - tie) & (m > lo)
+        v = np.uint8(1 + (m > hi)) if keep else np.uint8(0)
+        maprow[j + 1] = v
+        n_strong += v >> 1
+    return n_strong
+
+
+@njit(cache=True, nogil=True)
+def nms_sectors(magp, sectors, rowtop, lo2, hi2, r0, r1, c0, c1, mapp, queue, qn):
+    """:func:`nms_row` for auto mode, where the thresholds are known only after the whole
+    |G| histogram, over the rows ``[r0, r1)`` and columns ``[c0, c1)`` of one image
+    (:func:`nms_sector_row`), strong pixels queued in raster order.
+
+    ``magp`` (h+2, w+2): the image's padded |G|^2, complete; ``sectors`` (h, w) its
+    pixels' sectors; ``rowtop`` (h,) each row's largest |G|^2. Writes the box of the
+    padded map ``mapp``; returns the new queue length.
+    """
+    W = magp.shape[1]
+    for r in range(r0, r1):
+        row = mapp[r + 1]
+        if rowtop[r] <= lo2:
+            row[c0 + 1 : c1 + 1] = 0  # nothing above low: no NMS needed
+            continue
+        if nms_sector_row(magp[r], magp[r + 1], magp[r + 2], sectors[r], lo2, hi2, row,
+                          c0, c1) == 0:
+            continue
+        base = (r + 1) * W
+        for c in range(c0 + 1, c1 + 1):
+            if row[c] == EDGE:
+                queue[qn] = base + c
+                qn += 1
+    return qn
 
 
 @njit(cache=True, nogil=True)
@@ -222,24 +318,6 @@ def hist_row(mag, tmpv, hist):
     while j < w:
         hist[0, tmpv[j]] += 1
         j += 1
-
-
-@njit(cache=True, nogil=True)
-def classify_row(nmsmag, lo2, hi2, maprow, queue, qn, pbase):
-    """Thresholds applied to the auto-mode NMS row; the same output as :func:`nms_row`
-    (rows without a strong pixel skip the queueing scan)."""
-    w = nmsmag.shape[0]
-    lo = np.int32(lo2)
-    hi = np.int32(hi2)
-    n_strong = 0
-    for j in range(w):
-        m = nmsmag[j]
-        v = np.uint8(1 + (m > hi)) if m > lo else np.uint8(0)
-        maprow[j + 1] = v
-        n_strong += v >> 1
-    if n_strong == 0:
-        return qn
-    return _push_strong(maprow, w, queue, qn, pbase)
 
 
 @njit(cache=True, nogil=True)

@@ -25,7 +25,9 @@ The work runs in row bands: a band recomputes the two blurred rows and one gradi
 above and below it (its halo) instead of reading another band's results, so bands never
 share writable memory and the output does not depend on the number of bands or threads.
 The fused pass per band is subtract -> blur into a band buffer, then Sobel + magnitude +
-NMS streaming through three-row ring buffers. Edge points are emitted in raster order by a
+NMS streaming through three-row ring buffers (automatic thresholds: Sobel, |G|^2, the NMS
+sector and the histogram per band, then NMS per image once the thresholds are known, only
+in the annulus gate's box when one follows, with the same surviving points). Edge points are emitted in raster order by a
 two-pass counting sort of the queue (col, then row), which is O(n) in the edge count.
 
 Layout (as scikit-image's ``hough_transform.py`` over ``_hough_transform.pyx``): this
@@ -121,7 +123,10 @@ class CannyWorkspace:
         self.queue = np.zeros((n, h * w), np.int32)
         self.tmp = np.zeros((n, h * w), np.int32)
         self.cnt = np.zeros((n, max(h, w) + 1), np.int64)
-        self.nmsmag = np.zeros((n, h, w), np.int32)
+        # auto mode: the whole image's NMS sectors, padded |G|^2 (border stays 0), row maxima
+        self.magp = np.zeros((n, h + 2, w + 2), np.int32)
+        self.sectors = np.zeros((n, h, w), np.uint8)
+        self.rowtop = np.zeros((n, h), np.int64)
         self.tops = np.zeros((t, 3), np.int64)
         self.hist = np.zeros((t, 4, N_BINS), np.int64)
         self.hrow = np.zeros((t, w), np.int32)
@@ -321,7 +326,8 @@ def _call_run(ws, n, subs, bgl, bgr, offsets, use_bg, auto, lows, highs, params,
                 False, ws._no_gates)
     (_canny_fused.run if par else _canny_fused.run_serial)(n, nb, subs, bgl, bgr, offsets, use_bg, auto, params, lows, highs,
                      ws.subbuf, ws.blurbuf, ws.gxr, ws.gyr, ws.magr, ws.tops, ws.mapp,
-                     ws.queue, ws.nmsmag, ws.hist, ws.hrow, ws.histsum, ws.strong, ws.tmp,
+                     ws.queue, ws.magp, ws.sectors, ws.rowtop, ws.hist, ws.hrow, ws.histsum,
+                     ws.strong, ws.tmp,
                      ws.cnt, ws.edges, ws.points, ws.n_points, ws.used, *post)
 
 

@@ -37,7 +37,14 @@ from numba import njit, prange
 
 from throwcli import config
 from throwcli.errors import ParameterError
-from throwcli.stages.circle_draw import DRAW_TRIG, count_hits_pythagoras, count_hits_trig, draw_code
+from throwcli.stages.circle_draw import (
+    DRAW_TRIG,
+    arc_pair,
+    clipped_band,
+    count_hits_pythagoras,
+    count_hits_trig,
+    draw_code,
+)
 from throwcli.stages.fit import refine_circle
 from throwcli.stages.jit import twin
 from throwcli.stages.rng import random_index, seed_to_u64, stream_key
@@ -55,6 +62,11 @@ STATUS_OK, STATUS_NO_EDGES, STATUS_TOO_FEW, STATUS_NONE, STATUS_BAD_WINDOW = 0, 
 STATUS_WORDS = (CIRCLE_OK, CIRCLE_NO_EDGES, CIRCLE_TOO_FEW, CIRCLE_NONE, CIRCLE_BAD_WINDOW)
 
 _STAMP_MAX = 2**31 - 2
+#: Score of a trial whose count stopped once it could no longer beat an earlier trial
+#: (:func:`count_hits_bounded`; only with ``RansacWorkspace.prune``).
+PRUNED = -2
+#: The bounded count visits every PRUNE_PHASES-th line of the circle's arcs per phase.
+PRUNE_PHASES = 4
 
 
 @njit(cache=True)
@@ -110,6 +122,76 @@ def paint_edges(points, n, mask, stamp, k):
                 mask[y, x] = stamp
 
 
+@njit(cache=True, inline="always")
+def _row_hits(cx, cy, r2, a, b, step, wid, mask, stamp):
+    """Hits of the side arcs' lines ``a, a + step, .. <= b`` (thesis 3.6.3.2, 3.7.4: the
+    loop of :func:`~throwcli.stages.circle_draw.count_hits_pythagoras`)."""
+    n = 0
+    for y in range(a, b + 1, step):
+        d = y - cy
+        t = r2 - d * d
+        if t < 0.0:
+            continue
+        p, okp, m, okm = arc_pair(cx, math.sqrt(t), abs(d), False)
+        if okp and p >= 0 and p < wid and mask[y, p] == stamp:
+            n += 1
+        if okm and m >= 0 and m < wid and mask[y, m] == stamp:
+            n += 1
+    return n
+
+
+@njit(cache=True, inline="always")
+def _col_hits(cx, cy, r2, a, b, step, hgt, mask, stamp):
+    """Hits of the top and bottom arcs' columns ``a, a + step, .. <= b`` (thesis 3.6.3.2)."""
+    n = 0
+    for x in range(a, b + 1, step):
+        d = x - cx
+        t = r2 - d * d
+        if t < 0.0:
+            continue
+        p, okp, m, okm = arc_pair(cy, math.sqrt(t), abs(d), True)
+        if okp and p >= 0 and p < hgt and mask[p, x] == stamp:
+            n += 1
+        if okm and m >= 0 and m < hgt and mask[m, x] == stamp:
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def count_hits_bounded(cx, cy, r, mask, stamp, best):
+    """:func:`~throwcli.stages.circle_draw.count_hits_pythagoras` (thesis 3.7.4), or
+    :data:`PRUNED` as soon as the count provably cannot exceed ``best``.
+
+    The same lines of the same arcs are visited, in :data:`PRUNE_PHASES` interleaved
+    passes (every 4th line, then the ones after them, ...), so that a trial off the ball
+    shows its misses early; after each pass the hits so far plus two per line not yet
+    visited (each line holds at most two pixels) bound the final count. A trial whose bound
+    is ``<= best`` cannot win (ties go to the earlier trial), so RANSAC's winner is the
+    same. ``best < 0``: the plain count.
+    """
+    if best < 0:
+        return count_hits_pythagoras(cx, cy, r, mask, stamp)
+    hgt = mask.shape[0]
+    wid = mask.shape[1]
+    r2 = r * r
+    lo1, hi1 = clipped_band(cy, r, hgt)
+    lo2, hi2 = clipped_band(cx, r, wid)
+    left = 2 * (max(hi1 - lo1 + 1, 0) + max(hi2 - lo2 + 1, 0))
+    n = 0
+    for ph in range(PRUNE_PHASES):
+        a1 = lo1 + ph
+        a2 = lo2 + ph
+        n += _row_hits(cx, cy, r2, a1, hi1, PRUNE_PHASES, wid, mask, stamp)
+        n += _col_hits(cx, cy, r2, a2, hi2, PRUNE_PHASES, hgt, mask, stamp)
+        if hi1 >= a1:
+            left -= 2 * ((hi1 - a1) // PRUNE_PHASES + 1)
+        if hi2 >= a2:
+            left -= 2 * ((hi2 - a2) // PRUNE_PHASES + 1)
+        if n + left <= best:
+            return PRUNED
+    return n
+
+
 @njit(cache=True)
 def window_status(n, rmin, rmax, h, w):
     """Status code of one image before any trial, and the usable ``rmax``: a window must
@@ -140,8 +222,9 @@ def _setup_image(i, points, n_points, rmins, rmaxs, tol_k, mask, stamp, out):
 
 
 @njit(cache=True, inline="always")
-def _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out):
-    """Inlier count of trial ``t`` of image ``i`` (thesis 3.7.2-3.7.4); -1 when dropped.
+def _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out, best):
+    """Inlier count of trial ``t`` of image ``i`` (thesis 3.7.2-3.7.4); -1 when dropped;
+    :data:`PRUNED` when (Pythagoras drawing, ``best >= 0``) it cannot exceed ``best``.
     Inlined into the trial loops (Numba IR inlining: no call, no reference counting),
     so the method branch stays next to the Pythagoras loop, which LLVM then keeps tight
     (measured ~2x faster than calling count_circle_hits)."""
@@ -152,7 +235,7 @@ def _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out):
         return np.int32(-1)
     if method == DRAW_TRIG:
         return np.int32(count_hits_trig(cx, cy, r, mask[i], stamp))
-    return np.int32(count_hits_pythagoras(cx, cy, r, mask[i], stamp))
+    return np.int32(count_hits_bounded(cx, cy, r, mask[i], stamp, best))
 
 
 @njit(cache=True, inline="always")
@@ -185,6 +268,7 @@ def _finish_image(i, points, n_points, keys, trials, refine, band, passes, iters
 def _ransac_kernel(
     points, n_points, rmins, rmaxs, keys, trials, tol_k, method, refine,
     band, passes, iters, max_shift, min_support, mask, stamp, scores, out, per_image=False,
+    prune=False,
 ):
     """RANSAC for ``m`` images at once (thesis 3.7; m = 2: a stereo pair).
 
@@ -197,13 +281,22 @@ def _ransac_kernel(
     refinement (when there are no more threads than images: the serial set-up and
     refinement then run in parallel too); otherwise one iteration per trial. Each trial's
     score is the same either way, so is the result.
+
+    ``prune`` (per image only, where each image's trials run in order): a trial stops
+    counting once it cannot beat the best earlier trial (:func:`count_hits_bounded`) and
+    scores :data:`PRUNED`; the winner is the same, the other scores are complete again
+    after :func:`complete_scores`.
     """
     m = points.shape[0]
     if per_image:
         for i in prange(m):
             _setup_image(i, points, n_points, rmins, rmaxs, tol_k, mask, stamp, out)
+            best = -1
             for t in range(trials):
-                scores[i * trials + t] = _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out)
+                s = _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out,
+                                 best if prune else -1)
+                scores[i * trials + t] = s
+                best = max(best, s)
             _finish_image(i, points, n_points, keys, trials, refine, band, passes, iters, max_shift,
                           min_support, scores, out)
         return
@@ -212,7 +305,7 @@ def _ransac_kernel(
     for it in prange(m * trials):
         i = it // trials
         t = it - i * trials
-        scores[it] = _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out)
+        scores[it] = _trial_score(i, t, points, n_points, rmins, keys, method, mask, stamp, out, -1)
     for i in range(m):
         _finish_image(i, points, n_points, keys, trials, refine, band, passes, iters, max_shift,
                       min_support, scores, out)
@@ -235,7 +328,14 @@ class RansacWorkspace:
     """Buffers for RANSAC on ``images`` images of one size, made once per flight.
 
     The stamp masks are never cleared: each call paints with a new stamp.
+
+    ``prune`` (default False): trials that cannot beat an earlier one stop counting
+    (:func:`count_hits_bounded`), the same winners in less time; their ``scores`` are
+    :data:`PRUNED` until :func:`complete_scores` (which :func:`ransac_candidates` calls)
+    counts them. The per-frame pipeline sets it; with it False every score is complete.
     """
+
+    prune: bool = False
 
     def __init__(self, shape: tuple[int, int], trials: int = config.RANSAC_TRIALS, images: int = 2):
         self.shape = (int(shape[0]), int(shape[1]))
@@ -299,7 +399,7 @@ def _run(points, n_points, shape, rmins, rmaxs, trials, seed, inlier_tol, draw, 
         float(config.CIRCLE_REFINE_BAND_PX), int(config.CIRCLE_REFINE_PASSES),
         int(config.RANSAC_REFINE_ITERS), float(config.CIRCLE_REFINE_MAX_SHIFT_PX),
         int(config.CIRCLE_MIN_SUPPORT), ws.mask[:m], np.int32(ws.next_stamp()), ws.scores, out,
-        numba.get_num_threads() <= m,
+        numba.get_num_threads() <= m, bool(ws.prune),
     )
     return out
 
@@ -558,6 +658,38 @@ def _top_candidates(points, n, key, scores, rmin, rmax, kmax, min_sep_frac, band
     return k
 
 
+@njit(cache=True)
+def _complete(points, n, key, scores, mask, stamp):
+    """Count the :data:`PRUNED` trials of one image to the end (thesis 3.7.4; Pythagoras
+    drawing: the only one that prunes); returns how many were."""
+    k = 0
+    for t in range(scores.shape[0]):
+        if scores[t] == PRUNED:
+            cx, cy, r, _ = trial_circle(points, n, key, t)
+            scores[t] = count_hits_pythagoras(cx, cy, r, mask, stamp)
+            k += 1
+    return k
+
+
+def complete_scores(points, n_points, key_of, scores, trials: int, mask, stamp: int) -> None:
+    """Make every score of a pruned RANSAC call (``RansacWorkspace.prune``) complete, in
+    place: each :data:`PRUNED` trial counted to the end, as an unpruned call scores it.
+
+    Parameters
+    ----------
+    points, n_points
+        As passed to that call; image ``i``'s scores are ``scores[i * trials:(i + 1) * trials]``.
+    key_of : callable
+        ``key_of(i)``: image ``i``'s stream key (uint64).
+    mask : (m, h, w) int32, stamp : int
+        The call's stamp masks and stamp (the workspace's, before its next call).
+    """
+    for i in range(points.shape[0]):
+        sc = scores[i * trials: (i + 1) * trials]
+        if n_points[i] >= 3 and (sc == PRUNED).any():
+            _complete(points[i], int(n_points[i]), np.uint64(key_of(i)), sc, mask[i], np.int32(stamp))
+
+
 def ransac_candidates(points, n_points, rmins, rmaxs, seed, workspace: RansacWorkspace, trials: int, kmax: int = 6) -> list[np.ndarray]:
     """Distinct candidate circles of each image from the trials of the last :func:`ransac_pair`.
 
@@ -571,8 +703,14 @@ def ransac_candidates(points, n_points, rmins, rmaxs, seed, workspace: RansacWor
     Returns
     -------
     list of (k_i, 4) float64 arrays ``x, y, r, score``, best first.
+
+    A pruned call's scores (``workspace.prune``) are completed first
+    (:func:`complete_scores`, with ``workspace.mask`` and ``workspace.stamp``).
     """
     s = seed_to_u64(seed)
+    if getattr(workspace, "prune", False):
+        complete_scores(points, n_points, lambda i: stream_key(s, np.uint64(i)), workspace.scores, trials,
+                        workspace.mask, workspace.stamp)
     res = []
     for i in range(points.shape[0]):
         out = np.zeros((kmax, 4))

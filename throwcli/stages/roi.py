@@ -8,7 +8,8 @@ most clutter edges without background subtraction, for Hough and RANSAC alike; t
 relied on background subtraction alone for this.
 
 :func:`annulus_filter` is also run by the fused Canny pass of :mod:`throwcli.stages.canny`
-(inside its parallel region), and :func:`check_gates` validates the gates for both.
+(inside its parallel region), which limits its hysteresis to :func:`annulus_box` in
+automatic-threshold mode, and :func:`check_gates` validates the gates for both.
 """
 
 from __future__ import annotations
@@ -39,6 +40,28 @@ def annulus_filter(points, n, edges, cx, cy, rin, rout):
         else:
             edges[y, x] = 0
     return k
+
+
+@njit(cache=True, nogil=True)
+def annulus_box(gate, h, w):
+    """The pixel box ``r0, r1, c0, c1`` (rows ``[r0, r1)``, columns ``[c0, c1)`` of an
+    ``h x w`` image, possibly empty) outside which :func:`annulus_filter` with ``gate``
+    (``cx, cy, r_in, r_out``) keeps no point; -1s when it may keep points anywhere
+    (``r_out`` not positive, or a term not finite: then the filter keeps all or none
+    whatever the pixel), and also for gates far larger than the image (no box to gain,
+    and integer bounds that would overflow). One pixel of margin on each side covers the
+    rounding of the filter's squared distances."""
+    cx = gate[0]
+    cy = gate[1]
+    ro = gate[3]
+    span = 2.0 * (h + w)
+    if not (ro > 0.0 and ro < span and abs(cx) < span and abs(cy) < span):
+        return -1, -1, -1, -1  # NaN fails every comparison
+    r0 = min(max(np.int64(np.floor(cy - ro)) - 1, 0), h)
+    r1 = min(max(np.int64(np.ceil(cy + ro)) + 2, 0), h)
+    c0 = min(max(np.int64(np.floor(cx - ro)) - 1, 0), w)
+    c1 = min(max(np.int64(np.ceil(cx + ro)) + 2, 0), w)
+    return r0, max(r1, r0), c0, max(c1, c0)
 
 
 @njit(cache=True, nogil=True)
