@@ -8,10 +8,14 @@
    median over every prediction of the compute time ``predict`` measures itself
    (``Prediction.compute_s``: the predictor's query, matching + prediction), per method
    (``hybrid``, the default; ``physics``; ``knn``).
-2. **The k-NN at a large database** (``--large N``, 0 to skip): ``throwcli bench``'s
-   ``knn_large`` sweep (:func:`throwcli.bench.sweeps.sweep_knn_large`: N dummy throws of the
-   simulator's model, observed counts 10/30/60, both k-NN modes, a warm predictor per count as
-   a per-flight caller keeps it); medians per mode and count.
+2. **The k-NN at a large database** (``--large N``, 0 to skip): N dummy throws of the
+   simulator's model (:func:`throwcli.bench.sweeps.dummy_trajectories`, as ``throwcli bench``'s
+   ``knn_large`` sweep builds them), an observed throw with 2 mm noise, observed counts
+   10/30/60, both k-NN modes; the k-NN's match + prediction (``Predictor.query``) timed
+   ``--large-repeat`` times per count in two situations: **per frame** (the predictor has just
+   answered the same track 3, 2 and 1 frames shorter, as in a live track that has been
+   followed for a while: its warm start and kept bounds apply) and **first frame** (after
+   ``reset()``: nothing kept). Medians per mode and count.
 
 Numba's thread count is whatever the environment gives (``THROWCLI_THREADS``/``--threads``
 semantics of the CLI are not applied here); the line printed first says how many.
@@ -70,12 +74,43 @@ def time_predict(tracks, repeat: int) -> list[tuple]:
     return rows
 
 
-def time_large(n: int, repeat: int):
-    """Medians (ms) of the ``knn_large`` sweep per (mode, observed count)."""
-    from throwcli.bench.sweeps import SweepOptions, sweep_knn_large
+def time_large(n: int, repeat: int, seed: int = 0) -> list[tuple]:
+    """Rows ``(mode, observed, situation, median_ms)`` of the large-database k-NN (module
+    docstring, item 2)."""
+    from dataclasses import replace
 
-    df = sweep_knn_large(SweepOptions(repeat=repeat, knn_large_n=n))
-    return df[df.group == "predict"].groupby(["variant", "frame"])["ms"].median()
+    from throwcli import config
+    from throwcli.bench.sweeps import DUMMY_LENGTH, dummy_trajectories
+    from throwcli.config import PredictParams
+    from throwcli.io.database import ReferenceDB
+    from throwcli.predict.predictor import Predictor
+
+    fps = config.DEFAULT_FPS
+    pos, L = dummy_trajectories(n + 1, DUMMY_LENGTH, fps, seed)
+    rng = np.random.default_rng(seed + 2)
+    obs = pos[n] + rng.normal(0, 0.002, pos[n].shape)
+    db = ReferenceDB([str(j) for j in range(n)], pos[:n], L[:n], fps)
+    del pos
+    rows = []
+    for mode in config.KNN_MODES:
+        for m in (10, 30, 60):
+            pr = Predictor(db, fps, replace(PredictParams(), mode=mode), max_observed=max(2, m))
+            pr.query(obs[:m])  # compilation or the JIT cache, the database's prefix sums
+            per_frame, first = [], []
+            for _ in range(repeat):
+                pr.reset()
+                for j in (3, 2, 1):
+                    pr.query(obs[: m - j])
+                t0 = time.perf_counter()
+                pr.query(obs[:m])
+                per_frame.append(time.perf_counter() - t0)
+                pr.reset()
+                t0 = time.perf_counter()
+                pr.query(obs[:m])
+                first.append(time.perf_counter() - t0)
+            rows.append((mode, m, "per frame", 1e3 * float(np.median(per_frame))))
+            rows.append((mode, m, "first frame", 1e3 * float(np.median(first))))
+    return rows
 
 
 def main(argv=None) -> int:
@@ -99,12 +134,15 @@ def main(argv=None) -> int:
         a.out.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(rows, columns=["flight", "method", "references", "predictions", "median_ms", "p90_ms"]).to_csv(a.out / "predict_cost.csv", index=False)
     if a.large > 0:
-        med = time_large(a.large, a.large_repeat)
-        print(f"k-NN match + prediction against {a.large} dummy throws (median ms per query, warm predictor):")
-        for (mode, m), v in med.items():
-            print(f"  {mode:9s} observed {m:3d}: {v:.2f} ms")
+        large = time_large(a.large, a.large_repeat)
+        print(f"k-NN match + prediction against {a.large} dummy throws (median ms per query; per frame: the track 3, 2 and 1 "
+              "frames shorter answered just before; first frame: after reset):")
+        for mode, m, situation, v in large:
+            print(f"  {mode:9s} observed {m:3d} {situation:11s}: {v:.2f} ms")
         if a.out is not None:
-            med.rename("median_ms").reset_index().rename(columns={"variant": "mode", "frame": "observed"}).to_csv(a.out / "knn_large.csv", index=False)
+            import pandas as pd
+
+            pd.DataFrame(large, columns=["mode", "observed", "situation", "median_ms"]).to_csv(a.out / "knn_large.csv", index=False)
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

@@ -242,3 +242,74 @@ def test_box_bounds_are_lower_bounds():
         ref = {t: d for t, _, d, _ in naive_knn(obs, trajs, T, "deltas" if deltas else "positions", 20.0)}
         for t, d in ref.items():
             assert out[t] <= d * (1 + 1e-12) + 1e-15
+
+
+@pytest.mark.parametrize("mode", ["positions", "deltas"])
+def test_kept_bounds_of_a_growing_track_match_naive(mode):
+    """A track searched frame by frame (each search growing the previous one) skips the
+    trajectories its kept bounds rule out; every result stays the brute force's and a fresh
+    matcher's. A decoy matches the track's first 12 samples and then drifts away, the
+    reference the track follows after them starts behind and overtakes it as the track grows:
+    a kept bound that forgot how much one more element can lower a mean (the factor
+    n / (n + 1)) would keep it skipped."""
+    from throwcli.stages.knn import KnnMatcher
+
+    rng = np.random.default_rng(11)
+    trajs = [_ballistic(rng, int(rng.integers(40, 90))) for _ in range(40)]
+    target = _ballistic(rng, 80)
+    early = np.linspace(0.2, 0.0, 12)[:, None] * np.array([1.0, -1.0, 0.5])
+    track = target[10:70] + rng.normal(scale=1e-3, size=(60, 3))
+    track[:12] += early
+    decoy = target.copy()
+    decoy[10:22] += early
+    decoy[22:] += np.arange(1, 59)[:, None] * np.array([0.0, 0.004, 0.0])
+    trajs[3], trajs[5] = target, decoy
+    db = database_from_arrays(trajs)
+    for pct in (0.0, 20.0):
+        grow = KnnMatcher(db, k=3, mode=mode, out_of_range_pct=pct, parallel=False, max_observed=4)
+        fresh = KnnMatcher(db, k=3, mode=mode, out_of_range_pct=pct, parallel=False, max_observed=4)
+        prev, ranks = None, []
+        for n in range(4, 61):
+            got = grow.match(track, n, hint=prev)
+            ref = naive_knn(track[:n], trajs, 3, mode, pct)
+            assert [(int(t), int(s), int(c)) for t, s, c in zip(got.traj, got.shift, got.n_compared)] == [(t, s, c) for t, s, _, c in ref], n
+            np.testing.assert_allclose(got.distance, [d for _, _, d, _ in ref], rtol=1e-12, atol=1e-14)
+            fresh.forget()
+            cold = fresh.match(track, n)
+            assert np.array_equal(cold.traj, got.traj) and np.array_equal(cold.shift, got.shift) and np.array_equal(cold.distance, got.distance)
+            ranks.append(got.traj.tolist().index(3) if 3 in got.traj else None)
+            prev = got
+        # the target moves up the ranking as the track grows
+        assert ranks[0] != ranks[-1] and ranks[-1] is not None, ranks
+
+
+def test_kept_bounds_leave_newly_admitted_shifts_to_the_search():
+    """The track starts 4 samples before its reference does: that shift (-4) becomes admissible
+    only once P_or = 20 % of the track allows 4 elements out of range, and then it is the best
+    one. The kept bounds cover only the shifts admissible at the previous search, so the
+    growing search finds it when the brute force does (coordinate comparison: in deltas mode
+    the decoys' constant offsets vanish)."""
+    from throwcli.stages.knn import KnnMatcher
+
+    mode = "positions"
+    rng = np.random.default_rng(12)
+    trajs = [_ballistic(rng, int(rng.integers(40, 90))) for _ in range(30)]
+    target = _ballistic(rng, 70)
+    trajs[4] = target
+    before = target[0] + np.array([-0.3, 0.2, 0.1]) * np.arange(4, 0, -1)[:, None] / 4.0
+    track = np.vstack([before, target[:50]]) + rng.normal(scale=1e-3, size=(54, 3))
+    # decoys that hold the whole track a few mm off (shift 0): until shift -4 is admitted, the
+    # target (a sample off at every other shift) is far behind them, its trajectory skipped
+    for j, off in enumerate(([0.005, 0.0, 0.0], [0.0, 0.007, 0.0], [0.0, 0.0, 0.009])):
+        trajs[10 + j] = np.vstack([before, target]) + np.array(off) * np.linspace(1.0, 2.0, 74)[:, None]
+    db = database_from_arrays(trajs)
+    grow = KnnMatcher(db, k=3, mode=mode, out_of_range_pct=20.0, parallel=False, max_observed=4)
+    prev, found = None, None
+    for n in range(4, 55):
+        got = grow.match(track, n, hint=prev)
+        ref = naive_knn(track[:n], trajs, 3, mode, 20.0)
+        assert [(int(t), int(s)) for t, s in zip(got.traj, got.shift)] == [(t, s) for t, s, _, _ in ref], n
+        if found is None and (int(got.traj[0]), int(got.shift[0])) == (4, -4):
+            found = n
+        prev = got
+    assert found is not None and found > 15

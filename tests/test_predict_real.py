@@ -204,3 +204,51 @@ def test_blend_by_bin_one_standard_error_rule():
     assert out == [1.0, 1.0, 0.5]
     # too few errors in a bin: the fallback
     assert blend_by_bin({1.0: (base[:5], tau[:5]), 0.5: (base[:5], tau[:5])}, bins, fallback=0.7, window=0, min_n=10) == [0.7, 0.7, 0.7]
+
+
+def _numpy_flight(x, t, kd, g, h):
+    """Positions at times t of the flight ``dv/dt = -g e_z - kd |v| v + w x v`` from state
+    ``x = [p, v, w]`` at t[0]: RK4 with the steps of at most h between samples, plain numpy."""
+    p, v, w = x[:3].astype(float), x[3:6].astype(float), x[6:9].astype(float)
+
+    def acc(v):
+        return -kd * np.linalg.norm(v) * v + np.cross(w, v) - np.array([0.0, 0.0, g])
+
+    out, tc = [p.copy()], t[0]
+    for ti in t[1:]:
+        steps = int(np.ceil((ti - tc) / h - 1e-9))
+        hh = (ti - tc) / steps
+        for _ in range(steps):
+            k1v = acc(v)
+            k2v = acc(v + 0.5 * hh * k1v)
+            k3v = acc(v + 0.5 * hh * k2v)
+            k4v = acc(v + hh * k3v)
+            p = p + hh / 6.0 * (v + 2 * (v + 0.5 * hh * k1v) + 2 * (v + 0.5 * hh * k2v) + (v + hh * k3v))
+            v = v + hh / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        out.append(p.copy())
+        tc = ti
+    return np.array(out)
+
+
+def test_lockstep_flights_of_the_fit_are_its_residuals():
+    """The fit flies its difference states side by side (``_residuals_many``): each row is the
+    residual vector of one flight (plain-numpy RK4 above, weighted, NaN rows zero, the spin
+    ridge last), and bit for bit what the single-flight ``_residuals`` gives for that state."""
+    from throwcli.predict import physics as P
+
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0.0, 0.25, 30))
+    t[0] = 0.0
+    p = rng.normal(scale=0.5, size=(30, 3))
+    valid = rng.random(30) > 0.2
+    wt = np.exp(-(t[-1] - t) / 0.08)
+    X = np.array([[0.1, 1.2, 0.3, 0.4, -5.0, 1.0, 2.0, 0.0, -1.0]]) + rng.normal(scale=0.1, size=(7, 9))
+    R = np.empty((7, 93))
+    P._residuals_many(X, t, p, valid, 0.15, 9.81, 0.008, 0.2, R, wt, np.empty((7, 30, 3)), np.empty((7, 9)))
+    for k in range(7):
+        ref = np.where(valid[:, None], wt[:, None] * (_numpy_flight(X[k], t, 0.15, 9.81, 0.008) - p), 0.0)
+        np.testing.assert_allclose(R[k, :90], ref.ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(R[k, 90:], 0.2 * X[k, 6:9], rtol=0, atol=0)
+        r1 = np.empty(93)
+        P._residuals(X[k], t, p, valid, 0.15, 9.81, 0.008, 0.2, r1, wt, np.empty((30, 3)), np.zeros(9), np.zeros((6, 7)))
+        assert np.array_equal(r1, R[k])

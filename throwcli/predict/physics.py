@@ -160,6 +160,42 @@ def _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt, out, st, B0):
 
 
 @njit(cache=True)
+def _residuals_many(X, t, p, valid, kd, g, h, lam_w, R, wt, out, S):
+    """:func:`_residuals` at each row of ``X (K, 9)`` into ``R (K, n_r)``: the K flights flown
+    in lockstep (thesis 2.2.3 extended, no plane: the fit's flight), each with the operations
+    of :func:`_fly_inplace`, so each row's numbers are those of one :func:`_residuals` call;
+    independent flights side by side keep the processor busy where one RK4 chain waits on
+    its own square roots (``out (K, n, 3)``, ``S (K, 9)``: scratch)."""
+    K = X.shape[0]
+    for k in range(K):
+        for c in range(9):
+            S[k, c] = X[k, c]
+    tc = t[0]
+    for i in range(t.shape[0]):
+        span = t[i] - tc
+        if span > 0.0:
+            steps = int(np.ceil(span / h - 1e-9))
+            hh = span / steps
+            for _ in range(steps):
+                for k in range(K):
+                    _rk4(S[k], hh, kd, g)
+            tc = t[i]
+        for k in range(K):
+            out[k, i, 0] = S[k, 0]
+            out[k, i, 1] = S[k, 1]
+            out[k, i, 2] = S[k, 2]
+    for k in range(K):
+        j = 0
+        for i in range(t.shape[0]):
+            for c in range(3):
+                R[k, j] = wt[i] * (out[k, i, c] - p[i, c]) if valid[i] else 0.0
+                j += 1
+        for c in range(3):
+            R[k, j] = lam_w * X[k, 6 + c]
+            j += 1
+
+
+@njit(cache=True)
 def fit_state(t, p, valid, x0, kd, g, h, lam_w, iters, wt):
     """Levenberg-Marquardt fit of ``[p0, v0, w]`` (9,) to the observed positions (NaN-free
     rows flagged by ``valid``, each residual weighted by ``wt``), with the ridge ``lam_w * w`` as
@@ -171,8 +207,7 @@ def fit_state(t, p, valid, x0, kd, g, h, lam_w, iters, wt):
     out = np.empty((t.shape[0], 3))
     st = np.zeros(9)
     B0 = np.zeros((6, 7))
-    _residuals(x, t, p, valid, kd, g, h, lam_w, r, wt, out, st, B0)
-    cost = np.sum(r * r)
+    cost = 0.0
     J = np.empty((n_r, 9))
     rp = np.empty(n_r)
     mu = 1e-3
@@ -183,13 +218,26 @@ def fit_state(t, p, valid, x0, kd, g, h, lam_w, iters, wt):
         if valid[i]:
             for c in range(3):
                 J[3 * i + c, c] = wt[i]
-    for _ in range(iters):
+    # the six difference flights side by side; the first iteration flies x itself with them
+    X = np.empty((7, 9))
+    steps = np.empty(6)
+    RP = np.empty((7, n_r))
+    outs = np.empty((7, t.shape[0], 3))
+    S = np.empty((7, 9))
+    for it in range(iters):
         for j in range(3, 9):
-            step = 1e-6 * max(1.0, abs(x[j]))
-            xj = x.copy()
-            xj[j] += step
-            _residuals(xj, t, p, valid, kd, g, h, lam_w, rp, wt, out, st, B0)
-            J[:, j] = (rp - r) / step
+            steps[j - 3] = 1e-6 * max(1.0, abs(x[j]))
+            X[j - 3] = x
+            X[j - 3, j] += steps[j - 3]
+        if it == 0:
+            X[6] = x
+            _residuals_many(X, t, p, valid, kd, g, h, lam_w, RP, wt, outs, S)
+            r[:] = RP[6]
+            cost = np.sum(r * r)
+        else:
+            _residuals_many(X[:6], t, p, valid, kd, g, h, lam_w, RP[:6], wt, outs[:6], S[:6])
+        for j in range(3, 9):
+            J[:, j] = (RP[j - 3] - r) / steps[j - 3]
         A = J.T @ J
         b = J.T @ r
         improved = False

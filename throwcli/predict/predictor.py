@@ -143,9 +143,10 @@ class Predictor:
         return self
 
     def reset(self) -> None:
-        """Forget the previous query's matches (a new flight)."""
+        """Forget the previous query's matches and the search's kept bounds (a new flight)."""
         self._last = None
         self._seen_n = 0
+        self.matcher.forget()
 
     def _extends(self, obs, n) -> bool:
         """Whether the first rows of this observation are the previous query's observation."""

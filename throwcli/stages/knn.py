@@ -39,12 +39,15 @@ difference of two positions); (2) a first pass scores each trajectory at its bes
 and the k-th smallest of those real distances bounds the final k-th best from above, so
 shifts whose bound or running partial sum exceeds it (or the trajectory's own best so far) are
 abandoned. Both comparisons carry a small slack so that rounding can only make them prune
-less. The centroid bound is used only when every observed element is finite.
+less. The centroid bound is used only when every observed element is finite. (3) For a track
+that grows frame by frame, the matcher keeps per trajectory a lower bound on every shift's
+distance from the previous search; one more element can lower a mean over n elements by at
+most the factor n / (n + 1), so trajectories whose kept bound stays above the upper bound are
+skipped without scoring a shift (see :func:`_pass2`).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +56,8 @@ from numba import get_num_threads, njit, prange
 from throwcli import config
 from throwcli.errors import ParameterError
 from throwcli.stages.jit import twins
-from throwcli.stages.knn_bounds import box_bounds, element_boxes
+from throwcli.stages.knn_bounds import (box_bounds, check_observed, element_boxes, extends_kept, kth_smallest, max_out_of_range,
+                                       require_comparable, select_k)
 from throwcli.io.database import ReferenceDB
 
 #: The comparison modes (eq. 3.9.5 positions, eq. 3.9.11 deltas).
@@ -276,9 +280,11 @@ def _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out,
 
 
 @njit(cache=True, inline="always")
-def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, diam, front, back, best_d, best_s, best_n):
+def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, diam, front, back, best_d, best_s, best_n,
+               skip_a, skip_b):
     """Pass 2 for trajectory t: its exact best shift (smallest distance, then smallest shift),
-    skipping shifts that provably cannot beat min(its best so far, upper).
+    skipping shifts that provably cannot beat min(its best so far, upper), and the shifts
+    ``skip_a .. skip_b`` the caller proved hopeless (none when ``skip_a > skip_b``).
 
     Among the shifts that keep the whole sequence inside the reference, the centroid bound
     moves by at most ``lip = min(diam[t, 0] / m, diam[t, 1])`` per shift: the centroid of shift
@@ -300,13 +306,17 @@ def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out,
     s_end = lr - back + 1 if lr - back + 1 < lr else lr
     inv_m = inv[m]
     while s < s_end:
+        if s == skip_a and skip_a <= skip_b:
+            s = skip_b + 1
+            continue
         if use_lb and 0 <= s <= full_hi:
             # the shifts that compare the whole sequence: a tight loop (no range bookkeeping;
             # the cut changes only when this trajectory's best improves)
             thr = bd if bd < upper else upper
             cut = thr * (1.0 + _REL_SLACK) + _ABS_SLACK
             cut2 = cut * cut
-            while s <= full_hi and s < s_end:
+            hi = skip_a - 1 if (skip_a <= skip_b and s < skip_a <= full_hi) else full_hi
+            while s <= hi and s < s_end:
                 acc = 0.0
                 for c in range(3):
                     if deltas:
@@ -318,11 +328,14 @@ def _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out,
                 lb2 = acc * inv_m * inv_m
                 if lb2 > cut2:
                     jump = 0
-                    if lip > 0.0 and s < full_hi:
+                    # (only for bounds over 8 times the cut: nearer, the jump is short and its
+                    # square root and division cost more than they skip; measured on the
+                    # bundled database, deltas mode: 41 -> 36 us per search)
+                    if lip > 0.0 and s < hi and lb2 > 64.0 * cut2:
                         # margin: the skipped bounds stay above the cut by 1e-6 of the gap
                         g = (np.sqrt(lb2) - cut) / lip * (1.0 - 1e-6)
                         if g > 1.0:
-                            jump = int(g) - 1 if g < full_hi - s + 1.0 else full_hi - s
+                            jump = int(g) - 1 if g < hi - s + 1.0 else hi - s
                     s += 1 + jump
                     continue
                 if thr < np.inf and _lower_bound_split(q_prefix, cnt, db, prefix, t, s, 0, m, m, deltas) > cut:
@@ -375,45 +388,60 @@ def _pass1(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out
         _pass1_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, front, back, ub, lbmin)
 
 
-def _pass2(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, diam, best_d, best_s, best_n):
+def _pass2(q, valid, cnt, q_prefix, db, lengths, prefix, active, deltas, max_out, inv, m, use_lb, upper, lbmin, diam, best_d, best_s, best_n,
+           keep, lkept, m_prev, max_out_prev, fac):
     """Pass 2 of the k-NN search (thesis 3.9.1/3.9.2): each trajectory's best shift, skipping
-    trajectories whose lower bound cannot beat the upper bound (own slots only, as pass 1)."""
+    trajectories whose lower bound cannot beat the upper bound (own slots only, as pass 1).
+
+    Kept bounds (``m_prev > 0``: this sequence extends the one of the previous search, of
+    ``m_prev`` elements and allowance ``max_out_prev``): ``lkept[t]`` bounds from below the mean
+    distance of every shift admissible then. Such a shift compares now what it compared then
+    (at least ``cnt[m_prev] - max_out_prev`` elements) plus at most the new valid elements, so
+    its mean is at least ``lkept[t] * fac`` with ``fac`` = that count over that count plus the
+    new ones: where this exceeds the upper bound, those shifts are skipped unscored. Every
+    trajectory's ``lkept`` is then renewed for the next search: each shift is pruned only
+    above ``min(its trajectory's best, keep)`` (``keep >= upper``: pruning a little less now
+    keeps bounds that hold longer), so ``min(best, keep)`` (and for skipped shifts their
+    ``lkept * fac``) bounds them all."""
     off = 1 if deltas else 0
     up_cut = upper * (1.0 + _REL_SLACK) + _ABS_SLACK
     front, back = _shift_limits(cnt, m, max_out)
+    front_p, back_p = _shift_limits(cnt, m_prev, max_out_prev) if m_prev > 0 else (0, 0)
     for t in prange(db.shape[0]):
         if active[t] == 0 or lbmin[t] > up_cut:
             best_d[t] = np.inf
             best_s[t] = 0
             best_n[t] = 0
+            lkept[t] = lbmin[t] if lbmin[t] < keep else keep
             continue
-        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, upper, diam, front, back, best_d, best_s, best_n)
+        lr = lengths[t] - off
+        skip_a = 1
+        skip_b = 0
+        lk = np.inf
+        if m_prev > 0 and lr >= m_prev:
+            lk = lkept[t] * fac
+            if lk > up_cut:
+                # every shift admissible at m_prev (the observation inside the reference
+                # there, so out of range on one side only): -front_p .. lr - back_p
+                skip_a = -front_p if -front_p > -(m_prev - 1) else -(m_prev - 1)
+                skip_b = lr - back_p if lr - back_p < lr - 1 else lr - 1
+        _pass2_one(t, q, valid, cnt, q_prefix, db, lengths, prefix, deltas, max_out, inv, m, off, use_lb, keep, diam, front, back, best_d, best_s, best_n,
+                   skip_a, skip_b)
+        lo = best_d[t] if best_d[t] < keep else keep
+        if skip_a <= skip_b and lk < lo:
+            lo = lk
+        lkept[t] = lo
+
+
+#: While a track grows, shifts are pruned only above this factor times the upper bound (where
+#: their trajectory's own best is not lower): the bounds kept for the next search then stay
+#: above its upper bound for several frames, and whole trajectories are skipped unscored
+#: (1.1-2 measured alike on the bundled database; 1: the bounds rarely outlast one frame).
+KEEP_FACTOR = 1.25
 
 
 _pass1_serial, _pass1_parallel = twins(_pass1, fastmath=config.FASTMATH)
 _pass2_serial, _pass2_parallel = twins(_pass2, fastmath=config.FASTMATH)
-
-
-@njit(cache=True)
-def _kth_smallest(x, k, buf):
-    """The k-th smallest finite value of x (inf when fewer than k are finite); buf has k slots."""
-    nb = 0
-    for t in range(x.shape[0]):
-        v = x[t]
-        if not v < np.inf:
-            continue
-        if nb < k:
-            j = nb
-            nb += 1
-        elif v < buf[k - 1]:
-            j = k - 1
-        else:
-            continue
-        while j > 0 and buf[j - 1] > v:
-            buf[j] = buf[j - 1]
-            j -= 1
-        buf[j] = v
-    return buf[k - 1] if nb >= k else np.inf
 
 
 @njit(cache=True)
@@ -438,31 +466,7 @@ def _hint_upper(q, valid, cnt, db, lengths, active, deltas, max_out, m, hint_t, 
         nb += 1
     if nb < k:
         return np.inf
-    return _kth_smallest(buf[:nb], k, buf[nb:nb + k])
-
-
-@njit(cache=True)
-def _select(best_d, k, taken, sel):
-    """Deterministic merge: the k smallest (distance, trajectory); one shift per trajectory."""
-    n_traj = best_d.shape[0]
-    for t in range(n_traj):
-        taken[t] = 0
-    for r in range(k):
-        sel[r] = -1
-    n_sel = 0
-    for r in range(k):
-        bt = -1
-        bdist = np.inf
-        for t in range(n_traj):
-            if taken[t] == 0 and best_d[t] < bdist:
-                bdist = best_d[t]
-                bt = t
-        if bt < 0:
-            break
-        taken[bt] = 1
-        sel[r] = bt
-        n_sel += 1
-    return n_sel
+    return kth_smallest(buf[:nb], k, buf[nb:nb + k])
 
 
 #: Shift evaluations (trajectories x shifts) below which the serial search is used: a short
@@ -519,32 +523,6 @@ def validate_search(db: ReferenceDB, k, mode: str, out_of_range_pct, exclude=Non
     if k > n_active:
         raise ParameterError("k", f"{k} is larger than the number of reference trajectories ({n_active})")
     return k, excluded
-
-
-def check_observed(observed) -> np.ndarray:
-    """The observation as a float64 ``(n, 3)`` array.
-
-    Raises
-    ------
-    ParameterError
-        ``observed`` of another shape.
-    """
-    obs = np.asarray(observed, dtype=np.float64)
-    if obs.ndim != 2 or obs.shape[1] != 3:
-        raise ParameterError("observed", f"must have shape (n, 3); got {obs.shape}")
-    return obs
-
-
-def require_comparable(n_valid: int, deltas: bool) -> None:
-    """Raise :class:`ParameterError` (``observed``) when no element can be compared."""
-    if n_valid < 1:
-        raise ParameterError("observed", f"has nothing to compare: no finite observed {'delta' if deltas else 'position'}")
-
-
-def max_out_of_range(out_of_range_pct: float, n_valid: int) -> int:
-    """How many of the ``n_valid`` compared elements may lie outside a reference:
-    ``floor(P_or / 100 * n_valid)`` (thesis 3.9, eq. 3.9.8), robust to rounding."""
-    return int(math.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
 
 
 def compared_sequence(observed: np.ndarray, deltas: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -617,9 +595,30 @@ class KnnMatcher:
         self.taken = np.empty(T, dtype=np.uint8)
         self.sel = np.empty(self.k, dtype=np.int64)
         self.kbuf = np.empty(3 * self.k)
+        # the bounds kept from the previous search (see _pass2) and the sequence they hold for
+        self.lkept = np.empty(T)
+        self._kept_q = np.empty((0, 3))
+        self._kept_valid = np.empty(0, dtype=np.uint8)
+        self._kept_m = 0
+        self._kept_out = 0
         self._alloc(max(int(max_observed), 2))
         #: the compared sequence of the last call (NaN elements zeroed), its flags and length
         self.m = 0
+
+    def forget(self) -> None:
+        """Drop the bounds kept from the previous search (a new flight; results never depend
+        on them, only the work does)."""
+        self._kept_m = 0
+
+    def _keep_sequence(self, q, valid, m, max_out):
+        """Remember the sequence whose per-trajectory bounds ``lkept`` now holds."""
+        if self._kept_q.shape[0] < m:
+            self._kept_q = np.empty((max(m, 2 * self._kept_q.shape[0]), 3))
+            self._kept_valid = np.empty(self._kept_q.shape[0], dtype=np.uint8)
+        self._kept_q[:m] = q
+        self._kept_valid[:m] = valid
+        self._kept_m = m
+        self._kept_out = max_out
 
     def _alloc(self, n):
         self.cap = n
@@ -714,11 +713,22 @@ class KnnMatcher:
                 lbmin = self.lbbox
         if use_lb and not upper < np.inf:
             (_pass1_parallel if par else _pass1_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, self.ub, self.lbmin)
-            upper = _kth_smallest(self.ub, k, self.kbuf)
+            upper = kth_smallest(self.ub, k, self.kbuf)
             lbmin = self.lbmin
         diam = self._element_boxes()[2] if use_lb else _NO_DIAM
-        (_pass2_parallel if par else _pass2_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, use_lb, upper, lbmin, diam, self.best_d, self.best_s, self.best_n)
-        n_sel = _select(self.best_d, k, self.taken, self.sel)
+        m_prev, fac = 0, 1.0
+        if use_lb and upper < np.inf and self._kept_m > 0:
+            m_prev = extends_kept(q, valid, cnt, m, self._kept_q, self._kept_valid, self._kept_m, self._kept_out)
+            if m_prev > 0:
+                n_min = int(cnt[m_prev]) - self._kept_out
+                fac = n_min / (n_min + n_valid - int(cnt[m_prev]))
+        # a search that starts a track (or repeats one) prunes at the upper bound itself; one
+        # that grows a track also keeps bounds a little above it for the next
+        keep = upper * KEEP_FACTOR if m_prev > 0 else upper
+        (_pass2_parallel if par else _pass2_serial)(q, valid, cnt, qp, db, lengths, prefix, active, self.deltas, max_out, self.inv, m, use_lb, upper, lbmin, diam,
+                                                    self.best_d, self.best_s, self.best_n, keep, self.lkept, m_prev, self._kept_out, fac)
+        self._keep_sequence(q, valid, m, max_out)
+        n_sel = select_k(self.best_d, k, self.taken, self.sel)
         sel = self.sel[:n_sel].copy()
         return Matches(
             traj=sel,

@@ -5,13 +5,19 @@ elements, positions or deltas, its diameter and its largest step between consecu
 elements); :func:`box_bounds` turns an observation into a lower bound per reference on the
 mean distance of every admissible shift, so that the search (:mod:`throwcli.stages.knn`) can
 skip a reference unvisited when its bound exceeds the k-th best distance known, and skip
-runs of shifts whose centroid bounds cannot come down to it fast enough.
+runs of shifts whose centroid bounds cannot come down to it fast enough. Also the search's
+small helpers that need nothing of it: the k-th smallest distance, the deterministic merge,
+the test that a sequence grows the one whose bounds are kept, and the option checks.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
+
+from throwcli.errors import ParameterError
 
 
 @njit(cache=True, inline="always")
@@ -89,3 +95,89 @@ def box_bounds(q_prefix, m, max_out, lo, hi, active, out):
 
 
 __all__ = ["box_bounds", "element_boxes"]
+
+
+@njit(cache=True)
+def kth_smallest(x, k, buf):
+    """The k-th smallest finite value of x (inf when fewer than k are finite); buf has k slots."""
+    nb = 0
+    for t in range(x.shape[0]):
+        v = x[t]
+        if not v < np.inf:
+            continue
+        if nb < k:
+            j = nb
+            nb += 1
+        elif v < buf[k - 1]:
+            j = k - 1
+        else:
+            continue
+        while j > 0 and buf[j - 1] > v:
+            buf[j] = buf[j - 1]
+            j -= 1
+        buf[j] = v
+    return buf[k - 1] if nb >= k else np.inf
+
+
+@njit(cache=True)
+def select_k(best_d, k, taken, sel):
+    """Deterministic merge: the k smallest (distance, trajectory); one shift per trajectory."""
+    n_traj = best_d.shape[0]
+    for t in range(n_traj):
+        taken[t] = 0
+    for r in range(k):
+        sel[r] = -1
+    n_sel = 0
+    for r in range(k):
+        bt = -1
+        bdist = np.inf
+        for t in range(n_traj):
+            if taken[t] == 0 and best_d[t] < bdist:
+                bdist = best_d[t]
+                bt = t
+        if bt < 0:
+            break
+        taken[bt] = 1
+        sel[r] = bt
+        n_sel += 1
+    return n_sel
+
+
+@njit(cache=True)
+def extends_kept(q, valid, cnt, m, kq, kvalid, km, kout):
+    """``km`` when the sequence ``q[:m]`` grows the kept one ``kq[:km]`` (longer, equal elements
+    and flags; NaN elements are zeroed, so equality is exact), its allowance ``kout`` left at
+    least one compared element, and every element is valid; else 0. (A repeated sequence is
+    searched as before: the bounds serve a track that grows.)"""
+    if km >= m or cnt[km] - kout < 1 or cnt[m] != m:
+        return 0
+    for i in range(km):
+        if valid[i] != kvalid[i] or q[i, 0] != kq[i, 0] or q[i, 1] != kq[i, 1] or q[i, 2] != kq[i, 2]:
+            return 0
+    return km
+
+
+def check_observed(observed) -> np.ndarray:
+    """The observation as a float64 ``(n, 3)`` array.
+
+    Raises
+    ------
+    ParameterError
+        ``observed`` of another shape.
+    """
+    obs = np.asarray(observed, dtype=np.float64)
+    if obs.ndim != 2 or obs.shape[1] != 3:
+        raise ParameterError("observed", f"must have shape (n, 3); got {obs.shape}")
+    return obs
+
+
+def require_comparable(n_valid: int, deltas: bool) -> None:
+    """Raise :class:`ParameterError` (``observed``) when no element can be compared."""
+    if n_valid < 1:
+        raise ParameterError("observed", f"has nothing to compare: no finite observed {'delta' if deltas else 'position'}")
+
+
+def max_out_of_range(out_of_range_pct: float, n_valid: int) -> int:
+    """How many of the ``n_valid`` compared elements may lie outside a reference:
+    ``floor(P_or / 100 * n_valid)`` (thesis 3.9, eq. 3.9.8), robust to rounding."""
+    return int(math.floor(float(out_of_range_pct) / 100.0 * n_valid + 1e-9))
