@@ -16,6 +16,7 @@ import shutil
 import signal
 import sys
 from pathlib import Path
+from typing import Literal
 
 import pytest
 from typer.testing import CliRunner
@@ -377,3 +378,214 @@ def test_an_unreachable_scheduler_is_a_usage_error(lab, tmp_path, monkeypatch):
     r = runner.invoke(app, ["batch", str(lab / "flights" / "flight_000"), "--dask", "127.0.0.1:9", "--out", str(tmp_path / "b")])
     assert r.exit_code == 2, r.output
     assert "cannot reach a Dask scheduler at 127.0.0.1:9" in r.output
+
+
+# --- start-up: cached kernels without Numba's target refresh, no collection while importing,
+# --- the workers' server loading the kernels the last batch used ---------------------------
+
+#: Run in a fresh interpreter: a flight detected (its kernels from the cache), then what Numba
+#: initialised and the tracks' bytes, as JSON on the last line.
+_DETECT_AND_REPORT = r"""
+import hashlib, json, sys
+import throwcli
+from throwcli.detect.flight import detect_flight
+from throwcli.io.flight import load_flight
+from numba.core.registry import cpu_target
+r = detect_flight(load_flight(sys.argv[1]))
+print(json.dumps({"typing": len(cpu_target.typing_context._registries), "target": len(cpu_target.target_context._registries),
+                  "tracks": hashlib.sha256(r.tracks.to_csv(index=False).encode()).hexdigest()}))
+"""
+
+
+def _report(code: str, *args, **env) -> dict:
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True, timeout=600,
+                       env={k: v for k, v in dict(os.environ, **env).items() if v is not None})
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_cached_kernels_load_without_refreshing_numba_target(lab):
+    """throwcli's kernels come from the cache without Numba's typing and lowering registries
+    (the refresh it does before every cache load, a third of a warm detect's start-up), and
+    detect exactly what they detect with the refresh."""
+    flight = lab / "flights" / "flight_000"
+    full = _report(_DETECT_AND_REPORT, flight, THROWCLI_NUMBA_FULL_REFRESH="1")  # fills the cache if cold
+    light = _report(_DETECT_AND_REPORT, flight, THROWCLI_NUMBA_FULL_REFRESH=None)
+    assert full["typing"] > 0 and full["target"] > 0
+    assert light["typing"] == 0 and light["target"] == 0
+    assert light["tracks"] == full["tracks"]
+
+
+def test_light_load_is_only_for_throwcli_cpu_kernels_without_registry_symbols():
+    import types
+
+    import throwcli
+
+    # object code calling the string-hash secret (defined by a registry module): full refresh
+    assert throwcli._needs_registries([("lib", "object", (b"\x7fELF..._numba_hashsecret_siphash_k0...", b"BC"))])
+    assert not throwcli._needs_registries([("lib", "object", (b"\x7fELF...numba_gil_ensure...", b"BC"))])
+    assert throwcli._needs_registries([("lib", "other", None)]) and throwcli._needs_registries(None)
+
+    calls = []
+
+    class Cache:
+        def load_overload(self, sig, target_context):
+            calls.append("numba's own")
+
+    caching = types.SimpleNamespace(Cache=Cache)
+    throwcli._patch_numba_caching(caching)
+    throwcli._patch_numba_caching(caching)  # once only
+    c = Cache()
+    c._py_func = types.SimpleNamespace(__module__="someone.elses")
+    c.load_overload((), object())
+    from numba.core.registry import cpu_target
+
+    c._py_func = types.SimpleNamespace(__module__="throwcli.stages.x")
+    c.load_overload((), object())  # not the CPU target (e.g. CUDA's)
+    c.load_overload((), cpu_target.target_context)  # not a cache Numba's code knows: its own loading
+    assert calls == ["numba's own"] * 3
+
+
+def test_no_collection_while_importing():
+    """The command's ``__import__``: the collector paused during an import, what the import
+    built frozen after it, and left alone when someone else paused it."""
+    import gc
+
+    from throwcli.cli.app import _NoCollectionWhileImporting
+
+    seen = []
+
+    def fake_import(name, *a):
+        seen.append((name, gc.isenabled()))
+        if name == "outer":
+            wrapped("inner")  # an import inside the module being imported
+            sys.modules["_throwcli_test_fake_module"] = object()
+        return name
+
+    wrapped = _NoCollectionWhileImporting(fake_import)
+    frozen = gc.get_freeze_count()
+    assert gc.isenabled()
+    try:
+        assert wrapped("outer") == "outer"
+        assert seen == [("outer", False), ("inner", False)]
+        assert gc.isenabled()
+        assert gc.get_freeze_count() > frozen  # a module was added: frozen
+        import threading
+
+        other = threading.Thread(target=wrapped, args=("another thread's",))
+        other.start()
+        other.join()
+        assert seen[-1] == ("another thread's", True)  # only the installing thread pauses it
+        gc.disable()
+        wrapped("third")
+        assert seen[-1] == ("third", False) and not gc.isenabled()
+    finally:
+        gc.enable()
+        sys.modules.pop("_throwcli_test_fake_module", None)
+
+
+def test_kernel_manifest_round_trip_and_trust(tmp_path, monkeypatch):
+    from numba.core import types as nt
+
+    from throwcli.batch import kernels
+
+    state = tmp_path / "state"
+    monkeypatch.setattr(kernels, "state_dir", lambda: state)
+    entries = {("throwcli.stages.rng", "stream_key", (nt.int64, nt.int64)), ("throwcli.camera", "_distort", (nt.float64[:, ::1],))}
+    assert kernels.save_manifest(entries)
+    assert oct(state.stat().st_mode & 0o777) == "0o700"
+    assert kernels.read_manifest() == entries
+    assert not kernels.save_manifest(set(list(entries)[:1]))  # nothing new: not rewritten
+    assert kernels.read_manifest(digest="another version of the code") == set()
+    state.chmod(0o777)  # others may write there: not unpickled, not written
+    assert kernels.read_manifest() == set()
+    assert not kernels.save_manifest({("throwcli.x", "y", ())})
+
+
+#: In a fresh interpreter with a worker's environment: the server's preparation, then what it
+#: loaded, compiled and started.
+_PREPARE_AND_REPORT = r"""
+import gc, json, os, sys
+from throwcli.batch.preload import prepare
+prepare()
+from throwcli.batch.kernels import loaded_kernels, read_manifest
+from numba.core.registry import CPUDispatcher
+misses = sum(sum(v._cache_misses.values()) for m in list(sys.modules.values()) if m is not None and getattr(m, "__name__", "").startswith("throwcli.")
+             for v in vars(m).values() if isinstance(v, CPUDispatcher))
+print(json.dumps({"manifest": len(read_manifest()), "loaded": len(loaded_kernels()), "compiled": misses,
+                  "threads": len(os.listdir("/proc/self/task")) if os.path.isdir("/proc/self/task") else 1,
+                  "frozen": gc.get_freeze_count(), "gc": gc.isenabled()}))
+"""
+
+
+def test_workers_server_loads_the_kernels_the_last_batch_used(lab, tmp_path):
+    """A batch's workers leave a manifest of their kernels; the next batch's server loads them
+    from the cache before forking (nothing compiled, no thread started, its objects frozen)."""
+    from throwcli.batch.pool import WORKER_ENV
+
+    env = dict(WORKER_ENV, TMPDIR=str(tmp_path))  # a state folder of this test's own
+    res = run_batch(_request(lab, tmp_path / "b", ["flight_000", "flight_001"], jobs=2, warm=False))
+    assert res.exit_code == 0
+    assert not list(tmp_path.glob("throwcli-warm-*/kernels-*.pkl"))  # this process's state folder is not tmp_path
+    code = ("import os, sys, runpy\nfrom throwcli.batch.pool import _record_kernels\n"
+            "from throwcli.detect.flight import detect_flight\nfrom throwcli.io.flight import load_flight\n"
+            "detect_flight(load_flight(sys.argv[1]))\n_record_kernels()\nprint('{}')\n")
+    _report(code, lab / "flights" / "flight_000", **env)  # a worker's flight, and what it does as it stops
+    assert len(list(tmp_path.glob("throwcli-warm-*/kernels-*.pkl"))) == 1
+    rep = _report(_PREPARE_AND_REPORT, **env)
+    assert rep["manifest"] >= 10 and rep["loaded"] == rep["manifest"], rep
+    assert rep["compiled"] == 0 and rep["threads"] == 1, rep
+    assert rep["frozen"] > 100_000 and rep["gc"], rep
+
+
+def test_plain_option_values_parse_as_typer_parses_them(tmp_path, monkeypatch):
+    """Options taken without Pydantic (the start-up's plain path) give the values, and the
+    errors, that Typer's own coercion gives: compared on one command, both ways."""
+    import typer.core
+
+    from throwcli.cli import app as cli_app
+
+    assert cli_app.plain_coercion()
+    plain = typer.core.build_runtime_param
+    got = {}
+
+    def command(i: int = typer.Option(1), f: float = typer.Option(0.5), s: str = typer.Option("x"),
+                p: Path = typer.Option(None), c: Literal["ransac", "hough"] = typer.Option("ransac", case_sensitive=False),
+                b: bool = typer.Option(False, "--b/--no-b"), r: int = typer.Option(3, min=1, max=9)):
+        got["values"] = (i, f, s, p, c, b, r)
+
+    tiny = typer.Typer()
+    tiny.command()(command)
+    tiny.command("other")(command)  # two commands: Typer makes a group, as throwcli's
+    (tmp_path / "unreadable").write_text("")
+    (tmp_path / "unreadable").chmod(0)
+    cases = [[]] + [["--i", v] for v in ("0", "12", "-3", "-0", "007", "+5", " 5", "1.0", "1e3", "abc", "99999999999999999999", "١٢")]
+    cases += [["--f", v] for v in ("0.5", "-1.25", "2", "1e-3", "nan", "inf", " 2", "3.", ".5", "-0", "1_0", "x")]
+    cases += [["--c", v] for v in ("RANSAC", "hough", "Hough", "foo", "")]
+    cases += [["--p", v] for v in ("a/b", "", "-", str(tmp_path / "unreadable"), "x\0y")]
+    cases += [["--s", "anything"], ["--b"], ["--no-b"], ["--r", "5"], ["--r", "0"], ["--i", "5", "--f", "1.5", "--s", "-"]]
+    for args in cases:
+        results = []
+        for build in (plain, plain.typer_own):
+            monkeypatch.setattr(typer.core, "build_runtime_param", build)
+            got.clear()
+            r = runner.invoke(tiny, ["other", *args])
+            results.append((r.exit_code, r.output, repr(got.get("values"))))
+        assert results[0] == results[1], (args, results)
+
+
+def test_detect_on_plain_options_does_not_import_pydantic(lab, tmp_path):
+    """``throwcli detect`` with ordinary option values: Pydantic is never imported."""
+    import subprocess
+
+    code = ("import runpy, sys, atexit\n"
+            "atexit.register(lambda: print('pydantic' in sys.modules))\n"
+            "sys.argv = ['throwcli'] + sys.argv[1:]\n"
+            "runpy.run_module('throwcli', run_name='__main__', alter_sys=True)\n")
+    r = subprocess.run([sys.executable, "-c", code, "detect", str(lab / "flights" / "flight_000"), "--out", str(tmp_path / "d"),
+                        "--trials", "256", "--detector", "RANSAC", "--radius-range", "5:40", "-q"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "False"

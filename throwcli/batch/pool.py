@@ -88,10 +88,10 @@ def warm_marker(job: FlightJob) -> Path:
     """
     import hashlib
     import json
-    import tempfile
     from importlib import metadata
 
     import throwcli
+    from throwcli.batch.kernels import source_digest, state_dir
     from throwcli.io.provenance import json_safe
 
     pkg = Path(throwcli.__file__).resolve().parent
@@ -99,15 +99,11 @@ def warm_marker(job: FlightJob) -> Path:
         numba_version = metadata.version("numba")
     except metadata.PackageNotFoundError:
         numba_version = None
-    h = hashlib.sha256(json.dumps([throwcli.__version__, sys.version, sys.executable, numba_version,
-                                   os.environ.get("NUMBA_CACHE_DIR"), json_safe(job.options.record())]).encode())
-    for p in sorted(pkg.rglob("*.py")):
-        st = p.stat()
-        h.update(f"{p.relative_to(pkg)}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+    h = hashlib.sha256(json.dumps([source_digest(), sys.executable, numba_version, os.environ.get("NUMBA_CACHE_DIR"),
+                                   json_safe(job.options.record())]).encode())
     for d in sorted(pkg.rglob("__pycache__")):
         h.update(f"{d.relative_to(pkg)}:{d.stat().st_mtime_ns}\n".encode())
-    uid = os.getuid() if hasattr(os, "getuid") else "user"
-    return Path(tempfile.gettempdir()) / f"throwcli-warm-{uid}" / h.hexdigest()[:32]
+    return state_dir() / h.hexdigest()[:32]
 
 
 class Warmup:
@@ -155,8 +151,10 @@ class Warmup:
                 proc.wait()
         if rc == 0:
             try:
+                from throwcli.batch.kernels import make_state_dir
+
                 marker = warm_marker(self.job)  # after the warm-up wrote the cache
-                marker.parent.mkdir(parents=True, exist_ok=True)
+                make_state_dir()
                 marker.touch()
             except OSError:
                 pass
@@ -188,6 +186,7 @@ def _worker_main(conn) -> None:
         except (EOFError, OSError):
             return  # the parent is gone
         if msg is None:
+            _record_kernels()
             return
         if msg[0] == "databases":
             for key, db in msg[1].items():
@@ -199,6 +198,16 @@ def _worker_main(conn) -> None:
             conn.send(outcome)
         except (BrokenPipeError, OSError):
             return
+
+
+def _record_kernels() -> None:
+    """Add the kernels this worker used to the manifest the next batch's server loads (:mod:`throwcli.batch.kernels`)."""
+    try:
+        from throwcli.batch.kernels import save_manifest
+
+        save_manifest()
+    except Exception:  # noqa: BLE001 - a worker's last act must not fail its batch
+        pass
 
 
 @contextmanager

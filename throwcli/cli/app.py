@@ -8,6 +8,7 @@ handles SIGINT / SIGTERM from the first import on (:func:`throwcli.cli.base.inst
 
 from __future__ import annotations
 
+import gc
 import os
 import re
 import signal
@@ -56,9 +57,57 @@ def batch_uses_workers(argv: list[str]) -> bool:
         return (os.cpu_count() or 1) > 1
 
 
+class _NoCollectionWhileImporting:
+    """``builtins.__import__`` with Python's cyclic garbage collector paused while a module loads.
+
+    A command's start-up imports about 1,200 modules, which build a million long-lived objects
+    (functions, classes, dicts) and no garbage: the collector, triggered every 700 new
+    objects, scans them again and again for nothing (about a fifth of a warm ``throwcli
+    detect``). So the collector pauses while an import statement runs; when one that loaded
+    new modules ends, what exists then is frozen (:func:`gc.freeze`: never scanned again; it
+    is the modules' state, which lives as long as the process) and the collector runs again
+    as usual for the command's own work. The command itself is unchanged.
+    """
+
+    def __init__(self, real_import):
+        import _thread
+
+        self.real = real_import
+        self.depth = 0
+        self.modules = len(sys.modules)
+        self.thread = _thread.get_ident  # only the thread that installed it pauses the collector
+        self.owner = _thread.get_ident()
+
+    def __call__(self, name, globals=None, locals=None, fromlist=(), level=0):
+        if (self.depth == 0 and not gc.isenabled()) or self.thread() != self.owner:
+            # paused by someone else (theirs to resume), or another thread's import
+            return self.real(name, globals, locals, fromlist, level)
+        if self.depth == 0:
+            gc.disable()
+        self.depth += 1
+        try:
+            return self.real(name, globals, locals, fromlist, level)
+        finally:
+            self.depth -= 1
+            if self.depth == 0:
+                if len(sys.modules) != self.modules:
+                    self.modules = len(sys.modules)
+                    gc.freeze()
+                gc.enable()
+
+
+def pause_collection_while_importing() -> None:
+    """Install :class:`_NoCollectionWhileImporting` (once; the ``throwcli`` command does, at its start)."""
+    import builtins
+
+    if not isinstance(builtins.__import__, _NoCollectionWhileImporting):
+        builtins.__import__ = _NoCollectionWhileImporting(builtins.__import__)
+
+
 # the imports below take most of a second; a signal meanwhile gets the same line and code
 # as one during the work (main() installs the full handlers)
 if _started_as_the_cli():
+    pause_collection_while_importing()
     for _sig in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(_sig) != signal.SIG_IGN:  # ignored by the parent (a background job): kept so
             signal.signal(_sig, _interrupted_while_starting)
@@ -71,6 +120,133 @@ if _started_as_the_cli():
 
 import typer  # noqa: E402
 from typer.core import TyperGroup  # noqa: E402
+
+#: The plain values an option takes without a validation library: a whole number, a decimal
+#: number (no exponent), as the two would parse them; anything else goes to Typer's own coercion.
+_PLAIN_INT = re.compile(r"-?(?:0|[1-9][0-9]{0,17})")
+_PLAIN_FLOAT = re.compile(r"-?(?:0|[1-9][0-9]{0,17})(?:\.[0-9]{1,17})?")
+
+
+class _PlainCoercion:
+    """Typer's coercion of one parameter, with the common plain values taken without Pydantic.
+
+    Typer (from 0.2x) checks every option's value with a Pydantic ``TypeAdapter``: importing
+    Pydantic and building an adapter per option costs a warm ``throwcli detect`` about a tenth
+    of its start-up, for values like ``--out results`` or ``--trials 512``. This takes a value
+    itself only where the result cannot differ from Pydantic's: a string or a bool as it is; an
+    int or float (or a whole or decimal number without exponent, plus sign, spaces or leading
+    zeros) as Python reads it, which is what Pydantic returns for those; a path string as ``Path``,
+    then Typer's own checks (exists, readable, ...); a choice through Typer's own matching.
+    Every other value, and every error, goes to the parameter's own coercion, built when
+    first needed, so messages and edge cases are Typer's and Pydantic's as before.
+    """
+
+    def __init__(self, descriptor, build):
+        from pathlib import Path
+
+        self.descriptor = descriptor
+        self.annotation = descriptor.annotation
+        self.parameter_info = descriptor.parameter_info
+        self._build = build
+        self._full = None
+        self._path = Path
+
+    def full(self):
+        """The parameter's own coercion (Typer's, with Pydantic)."""
+        if self._full is None:
+            self._full = self._build(self.descriptor)
+        return self._full
+
+    def coerce(self, value, param, ctx):
+        multi = param.multiple or param.nargs == -1
+        if value is None and not multi:
+            return None
+        if not multi:
+            try:
+                got = self._plain(value, param, ctx)
+            except Exception:  # noqa: BLE001 - anything unusual: the parameter's own coercion decides
+                got = _PlainCoercion
+            if got is not _PlainCoercion:
+                return got
+        return self.full().coerce(value, param=param, ctx=ctx)
+
+    def _plain(self, value, param, ctx):
+        kind, info = self.annotation, self.parameter_info
+        if kind is str:
+            return value if isinstance(value, str) else _PlainCoercion
+        if kind is bool:
+            return value if isinstance(value, bool) else _PlainCoercion
+        if kind is int:
+            if isinstance(value, int) and not isinstance(value, bool):
+                return value
+            return int(value) if isinstance(value, str) and value.isascii() and _PLAIN_INT.fullmatch(value) else _PlainCoercion
+        if kind is float:
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                return float(value)
+            return float(value) if isinstance(value, str) and value.isascii() and _PLAIN_FLOAT.fullmatch(value) else _PlainCoercion
+        if kind is self._path:
+            from typer._param_types import coerce_cli_path
+
+            if isinstance(value, str) and value and "\0" not in value:
+                value = self._path(value)
+            if not isinstance(value, self._path):
+                return _PlainCoercion
+            return coerce_cli_path(value, info, path_type=self._path, param=param, ctx=ctx)
+        choices = self.descriptor.choices
+        if choices is not None and isinstance(value, str):
+            from typer._param_types import coerce_cli_choice
+
+            try:
+                return coerce_cli_choice(value, choices=choices, case_sensitive=self.descriptor.case_sensitive, ctx=ctx)
+            except ValueError:  # not one of them: the message is Typer's
+                return _PlainCoercion
+        return _PlainCoercion
+
+    @staticmethod
+    def handles(descriptor, path_type) -> bool:
+        """Whether a parameter of this type can take the plain path (no parser, file, range or list)."""
+        info = descriptor.parameter_info
+        if descriptor.file_annotation is not None or getattr(info, "parser", None) is not None:
+            return False
+        kind = descriptor.annotation
+        if kind in (int, float):
+            return info.min is None and info.max is None
+        if kind is path_type:
+            return getattr(info, "path_type", None) in (None, path_type)
+        return kind in (str, bool) or (not descriptor.is_list and not descriptor.is_tuple and descriptor.choices is not None
+                               and all(isinstance(c, str) for c in descriptor.choices))
+
+
+def plain_coercion() -> bool:
+    """Put :class:`_PlainCoercion` in front of Typer's per-parameter coercion, where this Typer has one; whether it did."""
+    from pathlib import Path
+
+    try:
+        import typer.core as core
+        from typer import _param_types  # the helpers the plain path calls
+
+        build = core.build_runtime_param
+        if getattr(build, "_throwcli_plain", False):
+            return True
+        if not (hasattr(_param_types, "coerce_cli_path") and hasattr(_param_types, "coerce_cli_choice")):
+            return False
+    except (ImportError, AttributeError):  # another Typer: its own coercion throughout
+        return False
+
+    def build_runtime_param(descriptor):
+        try:
+            plain = _PlainCoercion.handles(descriptor, Path)
+        except AttributeError:
+            plain = False
+        return _PlainCoercion(descriptor, build) if plain else build(descriptor)
+
+    build_runtime_param._throwcli_plain = True
+    build_runtime_param.typer_own = build
+    core.build_runtime_param = build_runtime_param
+    return True
+
+
+plain_coercion()
 
 from throwcli import __version__  # noqa: E402
 from throwcli.cli.base import fail, install_signal_handlers, piped_width, quiet_option, threads_option, verbose_option  # noqa: E402
