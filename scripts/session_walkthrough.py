@@ -126,7 +126,8 @@ def evaluate(route: str, out: Path, truth: pd.DataFrame, ref_err: list[np.ndarra
         est = s.offset_s if s is not None else float("nan")
         sigma = (s.uncertainty_s or float("nan")) if s is not None else float("nan")
         print(f"  {row.folder}: session frames {row.first_frame}-{row.last_frame} (t {row.t_start:.3f}-{row.t_end:.3f} s), "
-              f"throw {which + 1}; offset {est * 1e6:+.1f} ± {sigma * 1e6:.1f} µs (true +{OFFSET_S * 1e6:.0f}); "
+              f"throw {which + 1}; offset {est * 1e6:+.1f} ± {sigma * 1e6:.1f} µs (true +{OFFSET_S * 1e6:.0f}; "
+              f"{s.estimate.method if s is not None and s.estimate is not None else 'no estimate'}); "
               f"ok {len(ok)}/{len(tr)}; 3D error mean {err.mean() * 1e3:.2f} mm, median {np.median(err) * 1e3:.2f} mm "
               f"(synchronised recording: mean {ref.mean() * 1e3:.2f}, median {np.median(ref) * 1e3:.2f} mm)")
         if not abs(est - OFFSET_S) <= 3 * sigma:

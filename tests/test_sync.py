@@ -151,6 +151,7 @@ def test_end_to_end_offset_and_error(rendered):
     got = detect_flight(flight)
     s = got.summary.sync
     assert s is not None and s.mode == "estimate"
+    assert s.estimate.method == "joint fit" and "(joint fit)" in s.line(), s.line()
     # on rendered detections (centre noise ~0.1 px) the offset is known to ~20 us (1 sigma):
     # the reported uncertainty must cover the error
     assert abs(s.offset_s - 1e-3) < max(3 * s.uncertainty_s, 20e-6) and s.uncertainty_s < 40e-6, s.line()
@@ -296,3 +297,97 @@ def test_second_pass_gets_back_the_frames_a_2ms_offset_loses(cluttered, monkeypa
     assert got.summary.ok >= ref.summary.ok - 1, (got.summary.ok, ref.summary.ok)
     e_ref, e_got = _errors_mm(cluttered / "synced", ref.tracks), _errors_mm(cluttered / "offset", got.tracks)
     assert np.mean(e_got) <= 1.2 * np.mean(e_ref), (np.mean(e_got), np.mean(e_ref))
+
+
+# --- the joint fit (throwcli/detect/sync_fit.py) -------------------------------------------
+
+
+def _path_left(rig, times: np.ndarray) -> np.ndarray:
+    # the ballistic path in the left camera's frame (plain numpy)
+    calib, p0, v0 = rig
+    Xw = p0 + v0 * times[:, None] + 0.5 * G * times[:, None] ** 2
+    M = np.linalg.inv(calib.T_world_left)
+    return Xw @ M[:3, :3].T + M[:3, 3]
+
+
+def _offset_bound(rig, t_left: np.ndarray, t_right: np.ndarray, offset: float, noise_px: float) -> float:
+    """Cramér-Rao bound of the offset (s) for white pixel noise: the Fisher information of
+    (start, velocity, offset) of a ballistic path seen by both cameras, numerical Jacobian of
+    the plain-numpy projection."""
+    calib, p0, v0 = rig
+
+    def views(p):
+        rig_p = (calib, p[:3], p[3:6])
+        quiet = np.random.default_rng(0)  # noise 0: the path alone
+        return np.concatenate([_views(rig_p, t_left, "left", 0.0, quiet).ravel(),
+                               _views(rig_p, t_right + p[6], "right", 0.0, quiet).ravel()])
+
+    p = np.concatenate([p0, v0, [offset]])
+    h = np.array([1e-6] * 6 + [1e-7])
+    J = np.column_stack([(views(p + h[i] * e) - views(p - h[i] * e)) / (2 * h[i]) for i, e in enumerate(np.eye(7))])
+    return float(noise_px * np.sqrt(np.linalg.inv(J.T @ J)[6, 6]))
+
+
+def _noisy_tracks(rig, n: int, offset: float, noise_px: float, seed: int):
+    rng = np.random.default_rng(seed)
+    frames = np.arange(n)
+    tl = frames / FPS + rng.normal(0, 20e-6, n)
+    tr = frames / FPS + rng.normal(0, 20e-6, n)
+    return frames, tl, tr, _views(rig, tl, "left", noise_px, rng), _views(rig, tr + offset, "right", noise_px, rng)
+
+
+@pytest.mark.parametrize("offset", [-2e-3, -0.1e-3, 0.5e-3, 2e-3])
+def test_joint_fit_recovers_the_offset(rig, offset):
+    frames, tl, tr, uvl, uvr = _noisy_tracks(rig, 45, offset, 0.05, int(abs(offset) * 1e7) + 3)
+    est = estimate_offset(rig[0], tl, uvl, frames, tr, uvr, frames, 1 / FPS)
+    assert est is not None and est.method == "joint fit" and est.fit is not None
+    bound = _offset_bound(rig, tl, tr, offset, 0.05)
+    assert abs(est.offset_s - offset) < min(4 * bound, 20e-6), (est.offset_s - offset, bound)
+    # its sigma is the bound (the path's spline is not less rigid than needed)
+    assert 0.9 * bound < est.uncertainty_s < 1.15 * bound, (est.uncertainty_s, bound)
+    assert np.isfinite(est.interpolation_offset_s) and est.interpolation_offset_s != est.offset_s
+
+
+def test_joint_fit_is_unbiased_at_the_cramer_rao_bound(rig):
+    """Over repeated noise draws (0.2 px, as detected centres) the fit's offsets scatter as
+    the Cramér-Rao bound says, about the true offset, and each stated sigma is the bound."""
+    from throwcli.detect.sync_fit import fit_offset
+
+    offset, noise, n = 1e-3, 0.2, 45
+    errors, sigmas = [], []
+    for k in range(24):
+        _, tl, tr, uvl, uvr = _noisy_tracks(rig, n, offset, noise, 100 + k)
+        got = fit_offset(rig[0], tl, uvl, tr, uvr, (tl, _path_left(rig, tl)), offset + 15e-6, 30e-6, 1 / FPS)
+        assert got is not None
+        errors.append(got.offset_s - offset)
+        sigmas.append(got.sigma_s)
+    bound = _offset_bound(rig, tl, tr, offset, noise)
+    errors = np.array(errors)
+    assert 0.65 * bound < np.std(errors, ddof=1) < 1.4 * bound, (np.std(errors, ddof=1), bound)
+    assert abs(np.mean(errors)) < 3 * bound / np.sqrt(len(errors)), (np.mean(errors), bound)
+    assert 0.8 * bound < np.median(sigmas) < 1.25 * bound, (np.median(sigmas), bound)
+
+
+def test_joint_fit_ignores_wrong_circles(rig):
+    # wrong circles left in both tracks (not removed as off-track): the Huber loss holds them
+    frames, tl, tr, uvl, uvr = _noisy_tracks(rig, 45, -1.2e-3, 0.05, 9)
+    uvr[[8, 20, 33]] += [[6.0, -5.0], [-4.0, 7.0], [3.0, 6.0]]
+    uvl[15] += [-5.0, -6.0]
+    est = estimate_offset(rig[0], tl, uvl, frames, tr, uvr, frames, 1 / FPS)
+    assert est is not None and est.method == "joint fit"
+    assert abs(est.offset_s + 1.2e-3) < 20e-6, est.offset_s
+
+
+def test_joint_fit_not_applicable_keeps_the_interpolation(rig):
+    from throwcli.detect.sync_fit import fit_offset
+
+    frames, tl, tr, uvl, uvr = _noisy_tracks(rig, 45, 0.7e-3, 0.05, 4)
+    start = (tl, _path_left(rig, tl))
+    assert fit_offset(rig[0], tl, uvl, tr, uvr, start, 0.7e-3, 20e-6, 1 / FPS) is not None
+    # too few right centres
+    assert fit_offset(rig[0], tl, uvl, tr[:5], uvr[:5], start, 0.7e-3, 20e-6, 1 / FPS) is None
+    # the fit would move far beyond the start's stated sigma: a path model that does not hold
+    assert fit_offset(rig[0], tl, uvl, tr, uvr, start, 0.7e-3 + 200e-6, 5e-6, 1 / FPS) is None
+    # asked not to fit: the interpolation search's offset, said so
+    est = estimate_offset(rig[0], tl, uvl, frames, tr, uvr, frames, 1 / FPS, joint=False)
+    assert est.method == "interpolation" and est.fit is None and est.offset_s == est.interpolation_offset_s

@@ -277,6 +277,12 @@ SYNC_OUTLIER_PX: float = 1.0
 #: the second detection pass (cameras compared at aligned times) takes each frame's right
 #: motion from a quadratic through the first pass's right centres within this many frames
 SYNC_SHIFT_FRAMES: int = 4
+#: the joint fit (detect/sync_fit.py): one cubic B-spline 3D path with a knot interval per
+#: this many frames (at least one interval), fitted to both cameras' centres with the offset
+SYNC_FIT_KNOT_FRAMES: int = 8
+#: the joint fit is not used when its offset moves further than this many of the
+#: interpolation estimate's sigmas from it (a sign that the path model does not hold)
+SYNC_FIT_MAX_SHIFT_SIGMAS: float = 6.0
 
 # --- Sessions cut into throws (detect/session.py; beyond the thesis) ---------------------
 #: frames are reduced this many times (area mean) for the activity test

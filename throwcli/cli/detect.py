@@ -130,7 +130,9 @@ def detect_cmd(
     run.write(out_dir, tables, [fl.path], exit_code=InputError.exit_code if failed else 0, outputs=written,
               extra={"frames": result.summary.frames, "ok": result.summary.ok, "backend": result.backend,
                      "background": result.summary.background, "low_confidence": result.summary.low_confidence,
-                     **({"sync_offset_s": result.summary.sync.offset_s, "sync_uncertainty_s": result.summary.sync.uncertainty_s}
+                     **({"sync_offset_s": result.summary.sync.offset_s, "sync_uncertainty_s": result.summary.sync.uncertainty_s,
+                         "sync_method": (result.summary.sync.estimate.method if result.summary.sync.estimate is not None
+                                         else result.summary.sync.mode)}
                         if result.summary.sync is not None else {})})
     _print_summary(result, path)
     for w in result.summary.sync.warnings if result.summary.sync is not None else ():

@@ -29,6 +29,12 @@ detection cannot pull the minimum. Uncertainty: the curvature of the cost
 (``var = C_min / ((N - 1) a)`` for ``C ~ a d^2``: one degree of freedom per frame, four pixel
 coordinates against three unknowns; N the frames, not the terms) and a bootstrap over the frames (``SYNC_BOOTSTRAP``
 resamples of the per-frame cost matrix); the larger is reported.
+
+That search's minimum starts the joint fit (:mod:`throwcli.detect.sync_fit`): one cubic
+B-spline 3D path and the offset fitted to every measured centre of both cameras (Huber
+reprojection least squares), whose Gauss-Newton sigma is the model's Cramér-Rao bound. Its
+offset is reported where it applies (:attr:`OffsetEstimate.method` says which was used);
+the positions are triangulated from the interpolated right track at that offset either way.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ import numpy as np
 from throwcli import config
 from throwcli.camera import StereoCalibration
 from throwcli.detect.frame import STATUS_LOW_CONFIDENCE, Verdict
+from throwcli.detect.sync_fit import OffsetFit, fit_offset
 from throwcli.stages.stereo import triangulate
 
 
@@ -62,6 +69,15 @@ class OffsetEstimate:
     #: the searched offsets and their cost (for plots)
     grid_s: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     cost: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    #: which estimate ``offset_s`` is: "joint fit" (:mod:`throwcli.detect.sync_fit`, one 3D
+    #: path fitted to both tracks) or "interpolation" (the residual search below alone, where
+    #: the fit was not asked for or not applicable)
+    method: str = "interpolation"
+    #: the interpolation search's own offset and sigma, s (the fit's start)
+    interpolation_offset_s: float = float("nan")
+    interpolation_sigma_s: float = float("nan")
+    #: the joint fit, where it was used
+    fit: OffsetFit | None = None
 
 
 @dataclass
@@ -91,6 +107,8 @@ class SyncResult:
         if self.mode == "hardware":
             return "sync: hardware (frames of both cameras taken as simultaneous)"
         unc = f" ± {self.uncertainty_s * 1e6:.1f} µs" if self.uncertainty_s is not None else ""
+        if self.estimate is not None:
+            unc += f" ({self.estimate.method})"
         return (f"sync: {self.mode}, right camera offset {self.offset_s * 1e6:+.1f} µs{unc}; "
                 f"{self.frames} frames triangulated at the left camera's times" + (f", {self.recovered} recovered" if self.recovered else "")
                 + (f", {self.dropped} dropped" if self.dropped else "")
@@ -241,6 +259,7 @@ def estimate_offset(
     t_right: np.ndarray, uv_right: np.ndarray, frames_right: np.ndarray,
     period_s: float, search_s: float | None = None, seed: int = 0,
     measured_left: np.ndarray | None = None, measured_right: np.ndarray | None = None,
+    joint: bool = True,
 ) -> OffsetEstimate | None:
     """Estimate the right camera's clock offset from the two cameras' 2D tracks.
 
@@ -261,6 +280,10 @@ def estimate_offset(
     measured_left, measured_right : ndarray of bool, optional
         Which centres are measurements (default all): the others (centres replaced by
         :func:`track_outliers`) shape the interpolated tracks but are no term of the cost.
+    joint : bool
+        Refine the offset by the joint fit of one 3D path to both cameras' measured centres
+        (:func:`throwcli.detect.sync_fit.fit_offset`), started from the search's minimum;
+        where it is not applicable the search's offset is returned (``method`` says which).
 
     Returns
     -------
@@ -338,13 +361,26 @@ def estimate_offset(
         if b is not None:
             boots.append(b[0])
     sigma_boot = float(np.std(boots, ddof=1)) if len(boots) >= 10 else float("inf")
-    res = residuals(d0)
-    return OffsetEstimate(
-        offset_s=float(d0), uncertainty_s=max(sigma_curv, sigma_boot), curvature_sigma_s=sigma_curv,
-        bootstrap_sigma_s=sigma_boot, frames=n, residual_px=float(np.nanmedian(res)),
+    sigma = max(sigma_curv, sigma_boot)
+    out = OffsetEstimate(
+        offset_s=float(d0), uncertainty_s=sigma, curvature_sigma_s=sigma_curv,
+        bootstrap_sigma_s=sigma_boot, frames=n, residual_px=float("nan"),
         residual_zero_px=float(np.nanmedian(residuals(0.0))),
         grid_s=np.concatenate([coarse, fine]), cost=np.concatenate([_huber_sq(np.nan_to_num(R, nan=1e6), c).mean(axis=1), cost]),
+        interpolation_offset_s=float(d0), interpolation_sigma_s=sigma,
     )
+    if joint and np.isfinite(sigma):
+        # the path starts from the interpolation's triangulation at its offset
+        start = triangulate(calib, uvl, interp(tl - d0)).X_left
+        keep = np.all(np.isfinite(start), axis=1)
+        ml = np.ones(len(t_left), bool) if measured_left is None else np.asarray(measured_left, dtype=bool)
+        mr = np.ones(len(t_right), bool) if measured_right is None else np.asarray(measured_right, dtype=bool)
+        fit = fit_offset(calib, t_left[ml], uv_left[ml], t_right[mr], uv_right[mr], (tl[keep], start[keep]),
+                         float(d0), sigma, period_s, search_s=search)
+        if fit is not None:
+            out.offset_s, out.uncertainty_s, out.method, out.fit = fit.offset_s, fit.sigma_s, "joint fit", fit
+    out.residual_px = float(np.nanmedian(residuals(out.offset_s)))
+    return out
 
 
 def needs_alignment(flight) -> bool:
