@@ -18,7 +18,7 @@ from typer.testing import CliRunner
 from throwcli import config
 from throwcli.cli.app import app
 from throwcli.config import DetectParams
-from throwcli.detect.frame import check_params
+from throwcli.detect.params import check_params
 from throwcli.errors import InputError, ParameterError
 from throwcli.io import images
 from throwcli.io.flight import FrameProblem, load_flight, summarise_problems

@@ -308,6 +308,44 @@ QUALITY_SUPPORT_TOL_PX: float = 1.0
 #: depth (measured: docs/circles.md "Quality per frame")
 QUALITY_RADIUS_TOL: float = float(os.environ.get("THROWCLI_QUALITY_RADIUS_TOL", 0.08))
 QUALITY_RADIUS_PAD_PX: float = 0.75
+#: the stereo refit of a weak circle at the radius the depth says (detect/frame.py,
+#: stages/arcfit.py): on, and which circles are weak (support below, or radius further off)
+ARC_REFIT: bool = os.environ.get("THROWCLI_ARC_REFIT", "1") != "0"
+ARC_REFIT_SUPPORT: float = float(os.environ.get("THROWCLI_ARC_REFIT_SUPPORT", 0.9))
+ARC_REFIT_RADIUS_TOL: float = float(os.environ.get("THROWCLI_ARC_REFIT_RADIUS_TOL", 0.0))
+ARC_REFIT_RADIUS_PX: float = float(os.environ.get("THROWCLI_ARC_REFIT_RADIUS_PX", 1.0))
+#: the refit's initial band beyond the free fit's radius error, final band, iterations (px)
+ARC_BAND_PX: float = 3.0
+ARC_MIN_BAND_PX: float = 1.5
+ARC_ITERS: int = 12
+#: the trajectory pass (detect/consistency.py): fewest ok frames, largest gap between
+#: neighbours (frames), an ok frame further than DEMOTE from its neighbours' curve is
+#: suspect, a redone frame is ok within ACCEPT of it; a fit point further than ROBUST is dropped
+TRAJ_MIN_OK: int = 6
+TRAJ_MAX_GAP: int = 4
+TRAJ_DEMOTE_M: float = float(os.environ.get("THROWCLI_TRAJ_DEMOTE_MM", 8.0)) / 1000
+TRAJ_ACCEPT_M: float = float(os.environ.get("THROWCLI_TRAJ_ACCEPT_MM", 5.0)) / 1000
+#: ... and within this of a curve from one side only (an extrapolation)
+TRAJ_ACCEPT_ONE_SIDED_M: float = float(os.environ.get("THROWCLI_TRAJ_ACCEPT_ONE_SIDED_MM", 2.5)) / 1000
+TRAJ_ROBUST_M: float = 0.003
+#: the trajectory redoes a frame only where its ok neighbours lie this close (median) to
+#: their own leave-one-out curve
+TRAJ_MAX_SCALE_M: float = float(os.environ.get("THROWCLI_TRAJ_MAX_SCALE_MM", 2.0)) / 1000
+#: a frame too few neighbours predict is judged by the line through its two nearest ok
+#: frames within this many frames, and suspect when further from it than PAIR (m)
+TRAJ_PAIR_REACH: int = 2
+TRAJ_DEMOTE_PAIR_M: float = float(os.environ.get("THROWCLI_TRAJ_DEMOTE_PAIR_MM", 20.0)) / 1000
+#: Canny thresholds of a detection without background around where the trajectory puts the
+#: ball (detect_at): the automatic ones follow the crop's strongest edges, which a bright
+#: object elsewhere in the crop raises above a faint rim; the narrow gate keeps the rest out
+_g = os.environ.get("THROWCLI_GUIDED_CANNY", "8,16")
+GUIDED_CANNY: tuple[float, float] | None = tuple(float(v) for v in _g.split(",")) if _g else None
+#: initial band (px) of a fit around where the flight's trajectory puts the ball
+ARC_GUIDED_BAND_PX: float = 3.0
+#: least conditioning of a refitted arc (0.5: whole circle; 0.18: a quarter; 0.09: a sixth)
+ARC_MIN_CONDITIONING: float = float(os.environ.get("THROWCLI_ARC_MIN_CONDITIONING", 0.1))
+#: how much larger (px) the refitted pair's stereo residual may be than a consistent free pair's
+ARC_RESIDUAL_SLACK_PX: float = float(os.environ.get("THROWCLI_ARC_RESIDUAL_SLACK_PX", 0.3))
 
 # --- Hough (thesis 3.6) ------------------------------------------------------------------
 HOUGH_STRATEGY: str = "edge-queue"
@@ -370,6 +408,8 @@ class DetectParams:
     refine: bool = True
     sphere_bias: bool = True
     track_gate: bool = True
+    #: judge and redo frames against the flight's own trajectory (detect/consistency.py)
+    trajectory_check: bool = os.environ.get("THROWCLI_TRAJECTORY_CHECK", "1") != "0"
     stereo_check: str = "auto"  # one of STEREO_CHECKS
     backend: str = DEFAULT_BACKEND
 

@@ -64,7 +64,7 @@ def detect_cmd(
 ) -> None:
     """Find the ball in every frame of FLIGHT and write tracks.csv (one row per frame) and run.json."""
     from throwcli.detect.flight import detect_flight
-    from throwcli.detect.frame import check_params
+    from throwcli.detect.params import check_params
     from throwcli.io.flight import load_flight
 
     run = RunInfo("detect", ctx)

@@ -18,7 +18,9 @@ from throwcli import config
 from throwcli.backends import resolve_backend
 from throwcli.config import DetectParams
 from throwcli.detect.background import estimate_flight_background
-from throwcli.detect.frame import STATUS_LOW_CONFIDENCE, FrameDetector, FrameResult, check_params
+from throwcli.detect.consistency import trajectory_pass
+from throwcli.detect.frame import STATUS_LOW_CONFIDENCE, FrameDetector, FrameResult
+from throwcli.detect.params import check_params
 from throwcli.detect.quality import QUALITY_COLUMNS
 from throwcli.errors import ParameterError
 from throwcli.io.flight import INPUT_STATUSES as FRAME_INPUT_STATUSES
@@ -99,7 +101,7 @@ def resolve_params(flight: Flight, params: DetectParams) -> DetectParams:
     ------
     ParameterError
         For threshold_mode ``profile`` without a light profile anywhere, or parameters out
-        of range (see :func:`~throwcli.detect.frame.check_params`).
+        of range (see :func:`~throwcli.detect.params.check_params`).
     """
     s = flight.settings
     p = DetectParams(**{k: getattr(params, k) for k in params.__dataclass_fields__})
@@ -187,6 +189,9 @@ def detect_flight(
         step = (lambda done, total, n=n: progress(n * total + done, passes * total)) if progress is not None else None
         results = _forward_pass(det, flight, images, problems if images is not None else {}, keep, samples, step)
         _backward_pass(det, results, flight, images)
+        if params.trajectory_check and params.stereo_check != "off":
+            # the trajectory is a check too: "off" reports every pair as found
+            trajectory_pass(det, results, flight, images, INPUT_STATUSES)
         sync = synchronise(flight, results)  # per-camera time; None (nothing touched) without it
         if n + 1 < passes:
             shifts = right_shifts(flight, results, sync.offset_s if sync is not None else 0.0)

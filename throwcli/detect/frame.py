@@ -21,9 +21,10 @@ from throwcli import config
 from throwcli.config import DetectParams
 from throwcli.detect.backend import backend_params, build_frame_impl, check_backend
 from throwcli.detect.base import FrameSetup
+from throwcli.detect.params import check_params
 from throwcli.detect.quality import FrameQuality, support_pair
-from throwcli.errors import ParameterError
 from throwcli.io.flight import Flight, FrameProblem
+from throwcli.stages.arcfit import ARC_OUT, arc_centre_kernel
 from throwcli.stages.roi import track_predict, views_kernel
 from throwcli.stages.stereo import (
     CHECK_CONSISTENT,
@@ -119,73 +120,18 @@ class FrameResult:
         return self.status == "ok"
 
 
-#: DetectParams fields whose value must be one of a vocabulary of :mod:`throwcli.config`
-_VOCABULARIES = (
-    ("detector", config.DETECTORS),
-    ("hough_strategy", config.HOUGH_STRATEGIES),
-    ("circle_draw", config.CIRCLE_DRAWS),
-    ("background_mode", config.BACKGROUND_MODES),
-    ("threshold_mode", config.THRESHOLD_MODES),
-    ("stereo_check", config.STEREO_CHECKS),
-)
+def _weak_side(q: FrameQuality, fits, side: int) -> bool:
+    """Whether one camera's circle is weak enough to refit at the depth's radius: part of its
+    rim unconfirmed (:data:`~throwcli.config.ARC_REFIT_SUPPORT`) or its radius off the
+    depth's by more than :data:`~throwcli.config.ARC_REFIT_RADIUS_TOL` of it plus
+    :data:`~throwcli.config.ARC_REFIT_RADIUS_PX`."""
+    r_exp = q.expected_r[side]
+    return not (q.support[side] >= config.ARC_REFIT_SUPPORT) or not (
+        abs(fits[side].r - r_exp) <= config.ARC_REFIT_RADIUS_TOL * r_exp + config.ARC_REFIT_RADIUS_PX)
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
-
-
-def _check_profile(name: str, profile) -> None:
-    for entry in profile:
-        ok = len(entry) == 4 and all(_is_number(v) and math.isfinite(v) for v in entry)
-        if not ok or entry[1] < entry[0] or entry[2] < 0 or entry[3] < entry[2]:
-            raise ParameterError(name, f"entries need finite FIRST <= LAST and 0 <= A <= B; got {tuple(entry)}")
-
-
-def check_params(params: DetectParams) -> None:
-    """Check the detection parameters' words, thresholds, trials and windows.
-
-    Runs before anything is loaded (the CLI calls it on the options as given).
-
-    Parameters
-    ----------
-    params : DetectParams
-
-    Raises
-    ------
-    ParameterError
-        Naming the first parameter that is not one of its vocabulary's words; thresholds
-        that are not finite numbers with ``0 <= low <= high`` and ``high > 0``; ``trials``
-        not an integer from 1 to :data:`throwcli.config.RANSAC_MAX_TRIALS`; ``inlier_tol``
-        not finite and positive; ``seed`` not an integer; a radius range or a light or
-        radius profile with non-finite or unordered entries.
-    """
-    for name, allowed in _VOCABULARIES:
-        value = getattr(params, name)
-        if value not in allowed:
-            raise ParameterError(name, f"must be one of {', '.join(allowed)}; got '{value}'")
-    for name in ("low", "high"):
-        v = getattr(params, name)
-        if not _is_number(v) or not math.isfinite(v):
-            raise ParameterError(name, f"must be a finite number; got {v!r}")
-    t = params.trials
-    if not isinstance(t, (int, np.integer)) or isinstance(t, bool) or not 1 <= t <= config.RANSAC_MAX_TRIALS:
-        raise ParameterError("trials", f"must be an integer from 1 to {config.RANSAC_MAX_TRIALS}; got {t!r}")
-    if not _is_number(params.inlier_tol) or not math.isfinite(params.inlier_tol) or params.inlier_tol <= 0:
-        raise ParameterError("inlier_tol", f"must be a finite number > 0; got {params.inlier_tol!r}")
-    if not isinstance(params.seed, (int, np.integer)) or isinstance(params.seed, bool):
-        raise ParameterError("seed", f"must be an integer; got {params.seed!r}")
-    if params.radius_range is not None:
-        rr = params.radius_range
-        if len(rr) != 2 or not all(_is_number(v) and math.isfinite(v) for v in rr) or not 0 < rr[0] <= rr[1]:
-            raise ParameterError("radius_range", f"must be finite 0 < MIN <= MAX; got {tuple(rr)}")
-    _check_profile("light_profile", params.light_profile)
-    _check_profile("radius_profile", params.radius_profile)
-    if params.low < 0:
-        raise ParameterError("low", f"must be >= 0; got {params.low:g}")
-    if params.high <= 0:
-        raise ParameterError("high", f"must be > 0; got {params.high:g}")
-    if params.low > params.high:
-        raise ParameterError("low", f"must not exceed high ({params.high:g}); got {params.low:g}")
+def _needs_refit(q: FrameQuality, fits) -> bool:
+    return _weak_side(q, fits, 0) or _weak_side(q, fits, 1)
 
 
 def _profile_lookup(profile, frame: int) -> tuple[float, float] | None:
@@ -248,11 +194,14 @@ class FrameDetector:
         self._acq_out = np.empty(CHECK_OUT)
         self._pred_arr = np.zeros(5)
         self._views_out = np.empty((2, 4))
+        self._refit_out = np.empty(CHECK_OUT)
+        self._arc_out = np.empty(ARC_OUT)
         self._track_f = np.empty(max(16, len(flight.frames)), np.int64)
         self._track_X = np.empty((self._track_f.size, 3))
         #: frame -> (du, dv): the right centre's motion from the right camera's exposure to
         #: the left camera's (unsynchronised cameras, :meth:`set_right_shifts`); empty: none
         self.right_shifts: dict[int, tuple[float, float]] = {}
+        self._last_source = self.background_source  # the last planned frame's background
         self.reset()
 
     def _check_mode(self, with_background: bool) -> str:
@@ -276,6 +225,8 @@ class FrameDetector:
         self._n_track = 0  # history's entries mirrored in _track_f / _track_X for the kernels
         self._pred = None  # this frame's track prediction (X_left, gap, points) or None
         self._off_track = 0  # consecutive frames whose consistent pair left the track
+        self._guide = None  # (frame, X_left): a trusted prediction for one frame (detect_at)
+        self._plain = False  # detect_at without the background
 
     def _track_add(self, frame: int, X: np.ndarray) -> None:
         """Append a good position to the history and to its kernel mirror."""
@@ -434,6 +385,8 @@ class FrameDetector:
         recent history. The history may run backwards in time (:meth:`seed_track`, the
         backward pass of :func:`~throwcli.detect.flight.detect_flight`): gaps are distances.
         """
+        if self._guide is not None and self._guide[0] == frame:
+            return self._guide[1].copy(), 1, int(config.PREDICT_POINTS)
         X = np.empty(3)
         gap, used = track_predict(self._track_f, self._track_X, self._n_track, int(frame),
                                   int(config.PREDICT_POINTS), int(config.GATE_MAX_GAP), X)
@@ -475,6 +428,8 @@ class FrameDetector:
     def thresholds(self, frame: int) -> tuple[float, float] | None:
         """Fixed or light-profile thresholds; None means automatic per image."""
         p = self.params
+        if self._plain and p.threshold_mode == "auto" and config.GUIDED_CANNY is not None:
+            return config.GUIDED_CANNY
         if p.threshold_mode == "fixed":
             return (p.low, p.high)
         if p.threshold_mode == "profile":
@@ -504,6 +459,24 @@ class FrameDetector:
                                            plan.windows, plan.gates, timings)
         return self.finish(plan, fits, used_th, timings)
 
+    def detect_at(self, frame: int, left: np.ndarray, right: np.ndarray, X_left: np.ndarray,
+                  background: bool = True) -> FrameResult:
+        """:meth:`detect` with the track's prediction replaced by ``X_left`` (left camera
+        frame): its radius window, gate and track test come from that position, as from a
+        track one frame old (:mod:`throwcli.detect.consistency`).
+
+        ``background=False`` detects the frame without its background even where one exists:
+        a ball in front of something as bright as itself leaves no foreground, while its
+        edges are there (the track gate, narrow around a trusted position, does the
+        foreground's work of keeping clutter out)."""
+        self._guide = (int(frame), np.asarray(X_left, dtype=np.float64))
+        self._plain = not background
+        try:
+            return self.detect(frame, left, right)
+        finally:
+            self._guide = None
+            self._plain = False
+
     def plan(self, frame: int, shape) -> FramePlan:
         """What frame ``frame`` (subimages of ``shape``) is searched with: the first half of
         :meth:`detect`, before the circles (a caller that finds the circles of many frames in
@@ -512,8 +485,9 @@ class FrameDetector:
         Selects the frame's implementation (``self._impl``) and predicts the track.
         """
         e = self.flight.entries[frame]
-        source = self.frame_background(frame, shape)
+        source = "none" if self._plain else self.frame_background(frame, shape)
         with_bg = source != "none"
+        self._last_source = source
         self._impl = self._impl_for(with_bg, shape)
         t0 = time.perf_counter_ns()
         offsets = (e.left_offset, e.right_offset)
@@ -570,6 +544,15 @@ class FrameDetector:
         res.verdict = verdict
         du, dv = self._shift(frame)
         res.quality = self._quality_from(fits, (res.uv_left, (res.uv_right[0] + du, res.uv_right[1] + dv)), out)
+        if check != "off" and config.ARC_REFIT and _needs_refit(res.quality, fits):
+            alt = self._refit(fits, e, pred, frame, res.quality, out, code)
+            if alt is not None:
+                fits, out, code, res.quality = alt
+                res.left, res.right = fits
+                res.uv_left = (fits[0].x + e.left_offset[0], fits[0].y + e.left_offset[1])
+                res.uv_right = (fits[1].x + e.right_offset[0], fits[1].y + e.right_offset[1])
+                res.residual = float(out[6])
+                verdict = res.verdict = Verdict(code)
         if check != "off" and verdict == Verdict.OFF_TRACK:
             # geometry agrees but the track does not: after a few such frames the track,
             # not the detection, is what is wrong, so start it again from here
@@ -598,6 +581,108 @@ class FrameDetector:
             self._off_track = 0
             self._track_add(frame, res.X_left)
         self._record_timing(timings, "total", t0)
+        return res
+
+    def _refit(self, fits, e, pred: np.ndarray, frame: int, quality: FrameQuality, out: np.ndarray, code: int):
+        """The pair with each weak circle refitted at the radius the depth says, or None when
+        that is not better.
+
+        A partly hidden rim gives a free fit that is too small and off-centre; the stereo
+        geometry and the ball's size fix its radius at ``f R / Z``, so the centre is fitted
+        to the visible arc alone (:meth:`_arc_pair`). The refit replaces the pair only when
+        it is stereo-consistent with support and its residual is no worse than the free
+        pair's (when that one was consistent).
+        """
+        sides = (_weak_side(quality, fits, 0), _weak_side(quality, fits, 1))
+        bands = tuple(abs(f.r - r) + config.ARC_BAND_PX for f, r in zip(fits, quality.expected_r))
+        got = self._arc_pair(fits, quality.expected_r, sides, bands, e, pred, frame)
+        if got is None:
+            return None
+        if code == CHECK_CONSISTENT and got[1][6] > out[6] + config.ARC_RESIDUAL_SLACK_PX:
+            return None
+        return got
+
+    def _arc_pair(self, guess, radii, sides, bands, e, pred: np.ndarray, frame: int):
+        """Fixed-radius fits (:func:`throwcli.stages.arcfit.arc_centre`) of the circles of
+        ``sides`` from ``guess`` at ``radii``, on the last frame's edge maps, then the pair
+        triangulated; a second round at the radii its depth says.
+
+        Returns ``(fits, check row, verdict code, quality)`` for a stereo-consistent pair
+        whose every refitted arc pins its centre (:data:`~throwcli.config.ARC_MIN_CONDITIONING`)
+        and whose circles reach :data:`~throwcli.config.QUALITY_MIN_SUPPORT`; else None.
+        """
+        edges = self._impl.edge_maps()
+        cur = list(guess)
+        row = self._refit_out
+        c = CHECK_NONE
+        q = None
+        for rnd in range(2):
+            new = []
+            for side in (0, 1):
+                f = cur[side]
+                r_exp = radii[side] if rnd == 0 else q.expected_r[side]
+                if not sides[side]:
+                    new.append(f)
+                    continue
+                if not (math.isfinite(r_exp) and r_exp > 2.0 and math.isfinite(f.x) and math.isfinite(f.y)):
+                    return None
+                band0 = bands[side] if rnd == 0 else config.ARC_BAND_PX
+                got = arc_centre_kernel(edges[side], float(f.x), float(f.y), float(r_exp), float(band0),
+                                        float(config.ARC_MIN_BAND_PX), int(config.ARC_ITERS), self._arc_out)
+                if not got or self._arc_out[4] < config.ARC_MIN_CONDITIONING:
+                    return None
+                new.append(CircleFit(float(self._arc_out[0]), float(self._arc_out[1]), float(r_exp), f.score))
+            cur = new
+            c = self._check(cur, e, pred, row, frame)
+            if c == CHECK_NONE:
+                return None
+            du, dv = self._shift(frame)
+            uv = ((cur[0].x + e.left_offset[0], cur[0].y + e.left_offset[1]),
+                  (cur[1].x + e.right_offset[0] + du, cur[1].y + e.right_offset[1] + dv))
+            q = self._quality_from(cur, uv, row)
+        if c != CHECK_CONSISTENT or not min(q.support) >= config.QUALITY_MIN_SUPPORT:
+            return None
+        return (cur[0], cur[1]), row.copy(), c, q
+
+    def fit_at(self, frame: int, X_left: np.ndarray) -> FrameResult | None:
+        """The ball fitted where a trusted position says it is, on the edge maps of frame
+        ``frame`` (the last one :meth:`detect` saw), or None.
+
+        Both circles are fitted at the radius and around the centre that ``X_left`` (left
+        camera frame, e.g. the flight's trajectory at this frame's time,
+        :mod:`throwcli.detect.consistency`) projects to (:meth:`_arc_pair`); the pair must be
+        stereo-consistent with support. The result's status is ``ok``; the caller judges
+        its distance from ``X_left``.
+        """
+        e = self.flight.entries[frame]
+        rig = self.rig
+        o = self._views_out
+        X = np.asarray(X_left, dtype=np.float64)
+        if not views_kernel(float(X[0]), float(X[1]), float(X[2]), rig.K1, rig.d1, rig.t1, rig.K2, rig.d2, rig.t2,
+                            rig.R, rig.T, float(self.ball_radius), -1.0, 1, float(config.GATE_CENTRE_PX),
+                            float(config.GATE_CENTRE_FRACTION), float(config.GATE_GAP_PX), o):
+            return None
+        du, dv = self._shift(frame)
+        guess = (CircleFit(float(o[0, 0]) - e.left_offset[0], float(o[0, 1]) - e.left_offset[1], float(o[0, 2]), 0.0),
+                 CircleFit(float(o[1, 0]) - du - e.right_offset[0], float(o[1, 1]) - dv - e.right_offset[1],
+                           float(o[1, 2]), 0.0))
+        pred = self._pred_arr
+        pred[4] = 0.0  # the caller tests the position against its trajectory
+        bands = (float(config.ARC_GUIDED_BAND_PX),) * 2
+        got = self._arc_pair(guess, (guess[0].r, guess[1].r), (True, True), bands, e, pred, frame)
+        if got is None:
+            return None
+        fits, row, code, q = got
+        res = FrameResult(frame=frame, t=frame / self.flight.fps, status="ok", left=fits[0], right=fits[1],
+                          background=self._last_source)
+        res.uv_left = (fits[0].x + e.left_offset[0], fits[0].y + e.left_offset[1])
+        res.uv_right = (fits[1].x + e.right_offset[0], fits[1].y + e.right_offset[1])
+        res.residual = float(row[6])
+        res.verdict = Verdict(code)
+        res.quality = q
+        res.X_left = row[0:3].copy()
+        res.X_world = row[3:6].copy() if self.rig.has_world else res.X_left.copy()
+        res.message = "fitted at the flight's trajectory"
         return res
 
     def _pred_row(self) -> np.ndarray:
