@@ -189,8 +189,9 @@ def detect_flight(
         step = (lambda done, total, n=n: progress(n * total + done, passes * total)) if progress is not None else None
         results = _forward_pass(det, flight, images, problems if images is not None else {}, keep, samples, step)
         _backward_pass(det, results, flight, images)
-        if params.trajectory_check and params.stereo_check != "off":
-            # the trajectory is a check too: "off" reports every pair as found
+        if det.params.trajectory_check and det.params.stereo_check != "off":
+            # the trajectory is a check too: "off" (and the plain OpenCV pipeline, whose
+            # backend parameters say so) reports every pair as found
             trajectory_pass(det, results, flight, images, INPUT_STATUSES)
         sync = synchronise(flight, results)  # per-camera time; None (nothing touched) without it
         if n + 1 < passes:
