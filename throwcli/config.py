@@ -314,6 +314,7 @@ ARC_REFIT: bool = os.environ.get("THROWCLI_ARC_REFIT", "1") != "0"
 ARC_REFIT_SUPPORT: float = float(os.environ.get("THROWCLI_ARC_REFIT_SUPPORT", 0.9))
 ARC_REFIT_RADIUS_TOL: float = float(os.environ.get("THROWCLI_ARC_REFIT_RADIUS_TOL", 0.0))
 ARC_REFIT_RADIUS_PX: float = float(os.environ.get("THROWCLI_ARC_REFIT_RADIUS_PX", 1.0))
+ARC_REFIT_MAX_RADIUS_PX: float = float(os.environ.get("THROWCLI_ARC_REFIT_MAX_RADIUS_PX", 40.0))
 #: the refit's initial band beyond the free fit's radius error, final band, iterations (px)
 ARC_BAND_PX: float = 3.0
 ARC_MIN_BAND_PX: float = 1.5

@@ -16,8 +16,8 @@ that a frame beside a bounce has a fit that does not straddle it). Two things fo
 - a frame that is not ``ok`` (no consistent pair, weak evidence) within reach of the curve
   is redone: detected again with the curve's position as its prior (radius window, gate and
   track test), with the background and then without it at low thresholds
-  (:data:`~throwcli.config.GUIDED_CANNY`), each followed, if it fails, by a fit at the
-  curve's circles with the radius fixed
+  (:data:`~throwcli.config.GUIDED_CANNY`), each followed, if it fails and the curve has
+  points on both sides of the frame, by a fit at the curve's circles with the radius fixed
   (:meth:`~throwcli.detect.frame.FrameDetector.fit_at`). A redo becomes ``ok`` only when it
   is stereo-consistent with edge support and within :data:`~throwcli.config.TRAJ_ACCEPT_M`
   of a two-sided curve (:data:`~throwcli.config.TRAJ_ACCEPT_ONE_SIDED_M` of an
@@ -195,8 +195,10 @@ def trajectory_pass(det, results: list, flight, images: dict | None, input_statu
             continue
         p = preds[0]
         # a curve from one side extrapolates: its error grows with the distance, so what
-        # it alone vouches for must agree more closely
-        accept = config.TRAJ_ACCEPT_M if _two_sided(f_ok, int(fr)) else config.TRAJ_ACCEPT_ONE_SIDED_M
+        # it alone vouches for must agree more closely, and it never sets the circles'
+        # radius (a fit at an extrapolated depth's radius settles where that depth is)
+        both = _two_sided(f_ok, int(fr))
+        accept = config.TRAJ_ACCEPT_M if both else config.TRAJ_ACCEPT_ONE_SIDED_M
         # where the neighbours scatter about their own curve (a far, small ball: depth
         # noise of millimetres) the curve is no better than they are: it vouches for nothing
         near = np.abs(f_ok - fr) <= config.TRAJ_MAX_GAP * 2
@@ -216,7 +218,7 @@ def trajectory_pass(det, results: list, flight, images: dict | None, input_statu
             if b.ok and float(np.linalg.norm(b.X_left - p)) <= accept:
                 new = b
                 break
-            a = det.fit_at(fr, p)
+            a = det.fit_at(fr, p) if both else None
             if a is not None and float(np.linalg.norm(a.X_left - p)) <= accept:
                 new = a
                 break

@@ -121,11 +121,14 @@ class FrameResult:
 
 
 def _weak_side(q: FrameQuality, fits, side: int) -> bool:
-    """Whether one camera's circle is weak enough to refit at the depth's radius: part of its
-    rim unconfirmed (:data:`~throwcli.config.ARC_REFIT_SUPPORT`) or its radius off the
+    """Whether one camera's circle (expected radius at most
+    :data:`~throwcli.config.ARC_REFIT_MAX_RADIUS_PX`) is weak enough to refit at the depth's
+    radius: part of its rim unconfirmed (:data:`~throwcli.config.ARC_REFIT_SUPPORT`) or its radius off the
     depth's by more than :data:`~throwcli.config.ARC_REFIT_RADIUS_TOL` of it plus
     :data:`~throwcli.config.ARC_REFIT_RADIUS_PX`."""
     r_exp = q.expected_r[side]
+    if not r_exp <= config.ARC_REFIT_MAX_RADIUS_PX:
+        return False  # a large ball's outline is an ellipse to a px or more: its free fit is better
     return not (q.support[side] >= config.ARC_REFIT_SUPPORT) or not (
         abs(fits[side].r - r_exp) <= config.ARC_REFIT_RADIUS_TOL * r_exp + config.ARC_REFIT_RADIUS_PX)
 
