@@ -48,9 +48,11 @@ class StandIn:
 
     backgrounds = None
 
-    def __init__(self, redo):
-        self.redo = redo
+    def __init__(self, redo, found=None):
+        self.redo = redo  # what fit_at finds
+        self.found = found or {}  # what detect_at finds
         self.asked = []
+        self.fitted = []
 
     def reset(self):
         pass
@@ -64,9 +66,12 @@ class StandIn:
 
     def detect_at(self, frame, left, right, X, background=True):
         self.asked.append(frame)
+        if frame in self.found:
+            return self._res(frame, self.found[frame])
         return self._res(frame, None, "right_no_edges")
 
     def fit_at(self, frame, X):
+        self.fitted.append(frame)
         got = self.redo.get(frame)
         return None if got is None else self._res(frame, got)
 
@@ -111,7 +116,7 @@ def test_input_problems_and_the_ends_beyond_the_reach_stay():
     res[3] = FrameResult(frame=3, t=0.03, status="missing_image")
     for i in range(20, 30):
         res[i] = FrameResult(frame=i, t=i / FPS, status="right_no_edges")
-    det = StandIn({i: X[i] for i in range(30)})
+    det = StandIn({i: X[i] for i in range(30)}, found={i: X[i] for i in range(30)})
     trajectory_pass(det, res, Flight(), None, {"missing_image"})
     assert res[3].status == "missing_image"
     # past the end only as far as the trusted frames' curve reaches; redone frames never
@@ -119,6 +124,17 @@ def test_input_problems_and_the_ends_beyond_the_reach_stay():
     reach = config.TRAJ_MAX_GAP
     assert all(r.ok for r in res[20:20 + reach])
     assert not any(r.ok for r in res[20 + reach:30])
+
+
+def test_an_extrapolation_never_fixes_the_radii():
+    # past the end the curve is one-sided: only a free detection may agree with it
+    X, res = flight_results(24)
+    for i in range(20, 24):
+        res[i] = FrameResult(frame=i, t=i / FPS, status="right_no_edges")
+    det = StandIn({i: X[i] for i in range(24)})
+    trajectory_pass(det, res, Flight(), None, set())
+    assert det.fitted == [] and not any(r.ok for r in res[20:])
+    assert det.asked == [20, 21, 22, 23]
 
 
 def test_too_few_ok_frames_changes_nothing():
