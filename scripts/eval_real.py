@@ -65,7 +65,7 @@ def section(out: Path, data_name: str, elapsed: str) -> str:
                  f"(`throwcli evaluate --recordings PATH --table-z 0 --ball-radius 0.02` writes the same tables); {elapsed}. "
                  "Every trajectory is a query: its first 30 samples observed, predicted from all the others (leave-one-out; the "
                  "set names no sessions, so each trajectory is its own group); the constants the physics and the hybrid fit "
-                 f"(drag, bounce map, Magnus prior, forgetting time, blend weight, the 90 % scale) come from {len(consts)} grouped folds, "
+                 f"(drag, bounce map, Magnus prior, forgetting time, blend weight, the 90 % scales of the position and of the intercept) come from {len(consts)} grouped folds, "
                  "fitted on the folds that do not hold the query (the hyperparameters chosen by leave-one-out inside those folds): "
                  "no reported query tuned what predicts it. Horizons: `+h` the true sample h samples after the last observed one, "
                  "`+t ms` the true position t ms after it (interpolated, not inside a dropout).")
@@ -156,10 +156,17 @@ def section(out: Path, data_name: str, elapsed: str) -> str:
     if "coverage90" in ttg.columns:
         hy = ttg[ttg["method"] == "hybrid"]
         if len(hy):
-            lines.append("Coverage of the hybrid's intercept radius (`intercept.csv` `radius90`, the position radius at the crossing): "
-                         + ", ".join(f"{int(round(r.ttg_s * 1000))} ms {'bounce' if r.bounce else 'no bounce'} {r.coverage90:.0%}"
-                                     for r in hy.itertuples()) + ". The radius covers the position at a given time; at the plane the "
-                         "along-track error turns into a time error, so this coverage is only indicative.")
+            text = ("Measured coverage of the hybrid's 90 % intercept radius (`intercept.csv` `radius90`: the spread at the crossing "
+                    "times the intercept's own scale, fitted on the training folds' time-to-go queries; true arrival point within it)")
+            if all_path.is_file():
+                ha = pd.read_csv(all_path)
+                ha = ha[ha["method"] == "hybrid"]
+                text += ", every query at that time to go: " + ", ".join(f"{int(round(r.ttg_s * 1000))} ms {r.coverage90:.0%} ({int(r.queries)})"
+                                                                         for r in ha.itertuples())
+            text += "; split by a bounce between (queries): " + ", ".join(
+                f"{int(round(r.ttg_s * 1000))} ms {'bounce' if r.bounce else 'no bounce'} {r.coverage90:.0%} ({int(r.queries)})"
+                for r in hy.itertuples()) + "."
+            lines.append(text)
             lines.append("")
     c = consts.iloc[0]
     lines.append("Fitted on the training folds (per fold in `evaluation_constants.csv`): drag coefficient "

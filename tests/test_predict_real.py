@@ -252,3 +252,122 @@ def test_lockstep_flights_of_the_fit_are_its_residuals():
         r1 = np.empty(93)
         P._residuals(X[k], t, p, valid, 0.15, 9.81, 0.008, 0.2, r1, wt, np.empty((30, 3)), np.zeros(9), np.zeros((6, 7)))
         assert np.array_equal(r1, R[k])
+
+
+def _crossing_reference(tq, pos, point, normal):
+    """Where the polyline ``pos`` first reaches the plane (point, normal), in plain numpy:
+    (position, index of the first row on or past it) or None."""
+    d = (pos - point) @ normal
+    on = np.flatnonzero(np.isfinite(d) & (d >= 0))
+    if len(on) == 0:
+        return None
+    j = int(on[0])
+    if j == 0:
+        return pos[0], 0
+    u = d[j - 1] / (d[j - 1] - d[j])
+    return pos[j - 1] + u * (pos[j] - pos[j - 1]), j
+
+
+def test_plane_crossing_and_catch_plane_against_numpy():
+    from throwcli.predict.catchzone import catch_plane, plane_crossing
+
+    t = np.linspace(0.0, 0.3, 31)
+    p = np.column_stack([0.1 * t, -5.0 * t, 0.3 - 4.9 * t ** 2])
+    arrive, n = catch_plane(t, p)
+    np.testing.assert_allclose(n, np.array([0.1, -5.0, 0.0]) / np.hypot(0.1, 5.0), atol=1e-12)
+    assert arrive == t[-1]
+    pos = p + 0.01
+    pos[3] = np.nan  # a non-finite row never crosses
+    want = _crossing_reference(t, pos, p[17], n)
+    th, ph, j = plane_crossing(t, pos, p[17], n)
+    np.testing.assert_allclose(ph, want[0], atol=1e-12)
+    assert j == want[1] and t[j - 1] <= th <= t[j]
+    assert plane_crossing(t, pos, p[-1] + 10 * n, n) is None
+    assert catch_plane(t, np.column_stack([0 * t, 0 * t, t]))[1] is None  # no horizontal motion
+
+
+def test_intercept_radius_is_the_position_radius_rescaled():
+    from throwcli.predict.hybrid import FleetConstants
+    from throwcli.predict.physics import default_bounce
+
+    c = FleetConstants(0.15, 0.02, default_bounce(), scale_tau=(0.1, 0.3), scale_q=(2.0, 4.0))
+    np.testing.assert_allclose(c.intercept_radius(np.array([0.02, 0.04]), np.array([0.1, 0.3])), [0.02, 0.04])
+    c.icpt_tau, c.icpt_q = (0.1, 0.3), (1.0, 1.0)
+    # radius * q_icpt(tau) / q(tau), both interpolated in tau
+    np.testing.assert_allclose(c.intercept_radius(np.array([0.02, 0.03, 0.04]), np.array([0.1, 0.2, 0.3])),
+                               [0.02 / 2.0, 0.03 / 3.0, 0.04 / 4.0])
+
+
+def test_intercept_scale_is_the_quantile_of_the_references_crossing_ratios(flights, monkeypatch):
+    """The intercept's scale, recomputed from its definition: leave-one-out time-to-go queries
+    of the references, the error at the catch plane through each one's last sample over the
+    spread ``|physics - knn| + S_FLOOR tau`` at the crossing, its 90 % quantile per bin."""
+    from throwcli.io.database import database_from_arrays
+    from throwcli.io.timebase import resample_trajectory
+    from throwcli.predict import hybrid
+    from throwcli.predict.hybrid import HybridPredictor, fit_fleet
+
+    # few flights: a bin's own scale from 3 ratios, so that both the per-bin and the pooled
+    # quantile are checked
+    monkeypatch.setattr(hybrid, "CAL_MIN_RATIOS", 3)
+    fl = flights[:8]
+    times, positions = [f[0] for f in fl], [f[1] for f in fl]
+    fps = 180.0
+    c = fit_fleet(times, positions, fps, 0.02)
+    bins = np.array([0.025, 0.05, 0.075, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5])
+    assert len(c.icpt_q) == len(bins)
+    db = database_from_arrays([resample_trajectory(t, p, fps) for t, p in fl], fps=fps)
+    ratios = {b: [] for b in bins}
+    for q, (t, p) in enumerate(fl):
+        v = (p[-1] - p[-4]) / (t[-1] - t[-4])
+        n_plane = np.array([v[0], v[1], 0.0]) / np.hypot(v[0], v[1])
+        hp = HybridPredictor(db, fps, c, exclude=[q])
+        for ttg in bins:
+            n = int(np.searchsorted(t, t[-1] - ttg, side="right"))
+            if n < 15:
+                continue
+            tq = t[n - 1] + np.arange(1, int((t[-1] - t[n - 1] + 0.3) / 0.001) + 1) * 0.001
+            r = hp.predict_times(t[:n], p[:n], tq)
+            hit = _crossing_reference(tq, r.positions, p[-1], n_plane)
+            if hit is None:
+                continue
+            j = min(hit[1], len(tq) - 1)
+            kn = r.knn[j] if r.knn_answered[j] else r.physics[j]
+            tau = tq[j] - t[n - 1]
+            s = np.linalg.norm(r.physics[j] - kn) + 0.05 * tau
+            ratios[bins[np.argmin(np.abs(bins - tau))]].append(np.linalg.norm(hit[0] - p[-1]) / s)
+    pooled = np.concatenate([np.asarray(v) for v in ratios.values()])
+    assert any(len(v) >= 3 for v in ratios.values()) and any(len(v) < 3 for v in ratios.values())
+    want = [np.quantile(ratios[b], 0.9) if len(ratios[b]) >= 3 else np.quantile(pooled, 0.9) for b in bins]
+    np.testing.assert_allclose(c.icpt_q, want, rtol=1e-9)
+
+
+def test_progressive_intercept_radius_uses_the_intercept_scale(tmp_path, flights):
+    """``intercept.csv``'s radius90: the position radius at the entry time times
+    ``q_icpt(tau) / q(tau)`` (tau: the entry's time after the last observed sample)."""
+    from throwcli.config import PredictParams
+    from throwcli.io.database import load_database
+    from throwcli.io.tracks import observation_from_frame
+    from throwcli.predict.fleet import fleet_constants
+    from throwcli.predict.progressive import predict_progressive
+    from throwcli.predict.tables import result_tables
+
+    folder = _write_folder(tmp_path, flights[1:])
+    t, p = flights[0]
+    obs = observation_from_frame(pd.DataFrame({"t": t[:40], "x": p[:40, 0], "y": p[:40, 1], "z": p[:40, 2]}))
+    db = load_database(folder, fps=obs.fps)
+    params = PredictParams(min_observed=20, catch_centre=(0.0, -0.5, 0.2), catch_radius=0.3)
+    res = predict_progressive(obs, db, params)
+    c = fleet_constants(db, obs.fps)
+    assert len(c.icpt_q) and not np.allclose(c.icpt_q, np.interp(c.icpt_tau, c.scale_tau, c.scale_q))
+    icpt = result_tables(res)[2]
+    got = []
+    for pr in res.predictions:
+        if pr.intercept is None:
+            continue
+        last = obs.t[np.flatnonzero(obs.valid[:pr.observed])[-1]]
+        tau = pr.intercept.t - last
+        r = np.interp(pr.intercept.t, pr.t, pr.radius)
+        got.append(r * np.interp(tau, c.icpt_tau, c.icpt_q) / np.interp(tau, c.scale_tau, c.scale_q))
+    assert len(got) == len(icpt) > 0
+    np.testing.assert_allclose(icpt["radius90"], got, rtol=1e-12)

@@ -77,3 +77,35 @@ def interpolate_path(t_path, p_path, t_query) -> np.ndarray:
     for c in range(3):
         out[inside, c] = np.interp(tq[inside], t_path, p_path[:, c])
     return out
+
+
+def catch_plane(t, p, min_speed: float = 0.5):
+    """The catch plane of a recorded path's end: ``(arrival time, unit normal)`` of the vertical
+    plane through the last sample across the ball's horizontal velocity there (over the last
+    three sample intervals); ``(None, None)`` when it moves slower than ``min_speed`` (m/s)
+    horizontally or has fewer than 4 samples."""
+    if len(t) < 4:
+        return None, None
+    v = (p[-1] - p[-4]) / (t[-1] - t[-4])
+    vh = np.array([v[0], v[1], 0.0])
+    s = float(np.linalg.norm(vh))
+    if s < min_speed:
+        return None, None
+    return float(t[-1]), vh / s
+
+
+def plane_crossing(tq, pos, point, normal):
+    """First crossing of the plane (``point``, unit ``normal``) by the path ``pos`` at times
+    ``tq`` (non-finite rows never cross): ``(time, position, index of the first row on or past
+    the plane)``, linear between rows, or None when it never reaches the plane."""
+    ok = np.all(np.isfinite(pos), axis=1)
+    d = (pos - point) @ normal
+    d[~ok] = -np.inf
+    j = np.flatnonzero(d >= 0)
+    if len(j) == 0:
+        return None
+    j = int(j[0])
+    if j == 0:
+        return float(tq[0]), pos[0], 0
+    u = -d[j - 1] / (d[j] - d[j - 1])
+    return float(tq[j - 1] + u * (tq[j] - tq[j - 1])), pos[j - 1] + u * (pos[j] - pos[j - 1]), j

@@ -23,7 +23,7 @@ import numpy as np
 from throwcli import backends
 from throwcli.io.atomic import write_json
 from throwcli.io.database import ReferenceDB
-from throwcli.predict import hybrid, kernels, physics, predictor
+from throwcli.predict import catchzone, hybrid, kernels, physics, predictor
 from throwcli.stages import knn
 from throwcli.predict.hybrid import FleetConstants, fit_fleet
 
@@ -38,7 +38,7 @@ def _code_digest() -> str:
     from throwcli import config
 
     h = hashlib.sha256()
-    for mod in (hybrid, physics, kernels, predictor, knn, config):
+    for mod in (hybrid, catchzone, physics, kernels, predictor, knn, config):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()
 

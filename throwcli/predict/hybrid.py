@@ -17,6 +17,10 @@ recordings, see ``docs/prediction.md``).
   ``error / s`` over the database's own leave-one-out predictions, per horizon bin
   (:data:`CAL_TAU_S`, interpolated between bins). ``radius = q(tau) * s(tau)`` is the radius of
   the 90 % region about the predicted position.
+- Intercept: where the path crosses a catch plane the error along the path becomes a time
+  error, so the point's 90 % radius has its own scale ``q_icpt(tau)``, the 90 % quantile of
+  the intercept error over the same spread on the references' own time-to-go queries
+  (leave-one-out, :func:`_intercept_scale`): :meth:`FleetConstants.intercept_radius`.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from throwcli import config
 from throwcli.config import PredictParams
 from throwcli.io.database import ReferenceDB
 from throwcli.io.timebase import resample_trajectory
+from throwcli.predict.catchzone import catch_plane, plane_crossing
 from throwcli.predict.kernels import blend_rows, finite_rows, same_rows
 from throwcli.predict.physics import PhysicsModel, default_bounce, fit_bounce_model, fit_state, initial_state, NO_CONTACT
 from throwcli.predict.predictor import Predictor
@@ -52,6 +57,9 @@ CAL_MAX_QUERIES = 80
 #: Fewest calibration ratios a horizon bin needs for its own scale.
 CAL_MIN_RATIOS = 10
 CAL_OBSERVED = (15, 30, 45)
+#: Time step (s) of the predicted path whose crossing of the catch plane calibrates the
+#: intercept's scale (the evaluation's too).
+CAL_ICPT_STEP_S = 0.001
 
 
 @dataclass
@@ -70,6 +78,9 @@ class FleetConstants:
     scale_tau: tuple = CAL_TAU_S
     scale_q: tuple = field(default_factory=lambda: tuple([np.nan] * len(CAL_TAU_S)))
     n_bounces: int = 0
+    #: the intercept's conformal scale per horizon bin (empty: the position's scale)
+    icpt_tau: tuple = ()
+    icpt_q: tuple = ()
 
     def weight(self, tau: np.ndarray) -> np.ndarray:
         """Physics's blend weight at ``tau`` seconds ahead."""
@@ -82,6 +93,15 @@ class FleetConstants:
         if len(self.scale_tau) == 0:
             return np.full(np.shape(tau), np.nan)
         return np.interp(tau, self.scale_tau, self.scale_q)
+
+    def intercept_radius(self, radius, tau):
+        """The 90 % radius of the intercept (where the path crosses a catch plane ``tau``
+        seconds ahead) from the position's ``radius`` there: ``radius * q_icpt(tau) / q(tau)``
+        (the same spread, the intercept's own scale); ``radius`` itself when no intercept
+        scale was calibrated."""
+        if len(self.icpt_tau) == 0:
+            return np.asarray(radius, dtype=np.float64) * 1.0
+        return np.asarray(radius, dtype=np.float64) * np.interp(tau, self.icpt_tau, self.icpt_q) / self.scale(tau)
 
 
 @dataclass
@@ -242,7 +262,51 @@ def fit_fleet(times, positions, fps: float, contact: float | None, groups=None) 
     ok = np.isfinite(qs)
     consts.scale_tau = tuple(np.asarray(CAL_TAU_S)[ok])
     consts.scale_q = tuple(qs[ok])
+    consts.icpt_tau, consts.icpt_q = _intercept_scale(times, positions, cal, groups, db, fps, consts)
     return consts
+
+
+def _intercept_scale(times, positions, cal, groups, db, fps, consts) -> tuple:
+    """``(tau bins, 90 % scales)`` of the intercept radius, by leave-one-out over the
+    calibration references' own time-to-go queries (observed up to :data:`CAL_TAU_S` before
+    their last sample, the catch plane through it, :func:`throwcli.predict.catchzone.catch_plane`).
+
+    At a catch plane the error along the path turns into a time error, so the point's error is
+    smaller than the position's at a fixed time, and the observation is longer than the fixed
+    horizons' :data:`CAL_OBSERVED`: the position's scale would over-cover. The ratio is the
+    intercept point's error over the spread (:func:`disagreement`) at the crossing, binned by
+    the crossing's time ahead."""
+    ratios = {tb: [] for tb in CAL_TAU_S}
+    bins = np.asarray(CAL_TAU_S)
+    for q in cal:
+        t, p = times[q], positions[q]
+        _, normal = catch_plane(t, p)
+        if normal is None:
+            continue
+        hp = HybridPredictor(db, fps, consts, exclude=[int(j) for j in np.flatnonzero(groups == groups[q])])
+        for ttg in CAL_TAU_S:
+            n = int(np.searchsorted(t, t[-1] - ttg, side="right"))
+            if n < CAL_OBSERVED[0]:
+                continue
+            t_obs, p_obs = t[:n], p[:n]
+            tq = t_obs[-1] + np.arange(1, int((t[-1] - t_obs[-1] + 0.3) / CAL_ICPT_STEP_S) + 1) * CAL_ICPT_STEP_S
+            res = hp.predict_times(t_obs, p_obs, tq)
+            hit = plane_crossing(tq, res.positions, p[-1], normal)
+            if hit is None:
+                continue
+            j = min(hit[2], len(tq) - 1)
+            tau = tq[j] - t_obs[-1]
+            kn = res.knn[j] if res.knn_answered[j] else res.physics[j]
+            s = float(disagreement(res.physics[j][None], kn[None], np.array([tau]))[0])
+            e = float(np.linalg.norm(hit[1] - p[-1]))
+            if np.isfinite(e) and s > 0:
+                ratios[CAL_TAU_S[int(np.argmin(np.abs(bins - tau)))]].append(e / s)
+    pooled = np.concatenate([np.asarray(v, dtype=float) for v in ratios.values()])
+    if len(pooled) < CAL_MIN_RATIOS:
+        return (), ()
+    q_all = float(np.quantile(pooled, 0.9))
+    qs = [float(np.quantile(ratios[tb], 0.9)) if len(ratios[tb]) >= CAL_MIN_RATIOS else q_all for tb in CAL_TAU_S]
+    return tuple(float(x) for x in CAL_TAU_S), tuple(qs)
 
 
 _ZERO = np.zeros(1)

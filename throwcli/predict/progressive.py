@@ -73,8 +73,12 @@ def predict_progressive(obs: Observation, db: ReferenceDB, params: PredictParams
         icpt = catch_zone_entry(path_t, path_p, params.catch_centre, params.catch_radius)
         t_est = float(obs.t[n - 1]) + (compute if params.include_compute_time else config.PREDICT_LATENCY_BUDGET_S)
         catchable = icpt is not None and t_est + params.t_move <= icpt.t
+        r_icpt = np.nan
+        if icpt is not None and isinstance(predictor, HybridPredictor) and len(idx) and np.all(np.isfinite(radius)):
+            # the intercept's own scale: at the zone the along-track error is a time error
+            r_icpt = float(predictor.consts.intercept_radius(np.interp(icpt.t, t_idx, radius), icpt.t - path_t[0]))
         result.predictions.append(
-            Prediction(n, idx, obs.frames[0] + idx, t_idx, pos, m, fb, icpt, t_est, compute, catchable, radius, source)
+            Prediction(n, idx, obs.frames[0] + idx, t_idx, pos, m, fb, icpt, t_est, compute, catchable, radius, source, r_icpt)
         )
     if progress is not None:
         progress(len(counts), len(counts))

@@ -34,7 +34,8 @@ def result_tables(result: ProgressiveResult) -> tuple[pd.DataFrame, pd.DataFrame
     intercept : DataFrame
         ``observed, t, x, y, z`` (the contract: where each prediction enters the catch zone, if
         it does), then ``t_estimate, t_move, t_flight, catch_possible`` (eq. 2.2.1) and
-        ``radius90`` (m, at the intercept).
+        ``radius90`` (m, the 90 % region about the intercept point: its own calibrated scale,
+        :meth:`~throwcli.predict.hybrid.FleetConstants.intercept_radius`; empty for ``--method knn``).
     """
     pr, mr, ir = [], [], []
     t_move = result.params.t_move
@@ -48,7 +49,7 @@ def result_tables(result: ProgressiveResult) -> tuple[pd.DataFrame, pd.DataFrame
             for r in range(len(p.matches)):
                 mr.append((p.observed, r + 1, p.matches.ids[r], int(p.matches.shift[r]), float(p.matches.distance[r])))
         if p.intercept is not None:
-            r90 = float(np.interp(p.intercept.t, p.t, radius)) if h and np.all(np.isfinite(radius)) else np.nan
+            r90 = float(p.intercept_radius)
             ir.append((p.observed, p.intercept.t, *p.intercept.position, p.t_estimate, t_move, p.intercept.t, bool(p.catchable), r90))
     pred = pd.concat(pr, ignore_index=True) if pr else pd.DataFrame(columns=list(PREDICTION_COLUMNS))
     match = pd.DataFrame(mr, columns=["observed", "rank", "trajectory", "shift", "distance"])

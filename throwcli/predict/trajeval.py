@@ -22,9 +22,11 @@ Protocol
   a catch is possible when ``t_estimate + t_move <= t_flight`` (eq. 2.2.1: the time of the last
   observed sample plus the measured compute time, against the predicted arrival time).
   Split by whether the true path bounces between the last observed sample and the arrival.
-- Uncertainty: every method's 90 % radius is the conformal scale fitted on the training folds
-  times the query's disagreement (:func:`throwcli.predict.hybrid.disagreement`); coverage is
-  the share of held-out queries whose true position lies within it.
+- Uncertainty: the hybrid's 90 % radius is the conformal scale fitted on the training folds
+  times the query's disagreement (:func:`throwcli.predict.hybrid.disagreement`); at the catch
+  plane, the intercept's own scale (:meth:`throwcli.predict.hybrid.FleetConstants.intercept_radius`,
+  fitted on the training folds' time-to-go queries). Coverage is the share of held-out queries
+  whose true position (true arrival point) lies within it.
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ from throwcli.config import PredictParams
 from throwcli.io.database import Recordings, database_from_arrays
 from throwcli.io.timebase import resample_trajectory
 from throwcli.predict.baselines import baseline_predict
-from throwcli.predict.hybrid import FleetConstants, HybridPredictor, fit_fleet, grid_observation
+from throwcli.predict.catchzone import catch_plane, plane_crossing
+from throwcli.predict.hybrid import CAL_ICPT_STEP_S, FleetConstants, HybridPredictor, fit_fleet, grid_observation
 from throwcli.predict.predictor import Predictor
 
 HORIZON_SAMPLES = (10, 20, 40)
@@ -214,7 +217,7 @@ def evaluate_recordings(rec: Recordings, n_observed: int = 30, folds: int = 5, m
                         inside = (err <= rad[j]) if (rad is not None and np.isfinite(err)) else np.nan
                         rows.append((rec.ids[q], f, name, lab, unit, tq[j] - t_obs[-1], err, np.nan if rad is None else rad[j], inside))
             # time to go
-            arrive, plane_n = _catch_plane(t, p)
+            arrive, plane_n = catch_plane(t, p)
             if plane_n is None:
                 continue
             for ttg in TTG_S:
@@ -222,11 +225,11 @@ def evaluate_recordings(rec: Recordings, n_observed: int = 30, folds: int = 5, m
                 if n < 10:
                     continue
                 t_obs, p_obs = t[:n], p[:n]
-                tq = t_obs[-1] + np.arange(1, int((t[-1] - t_obs[-1] + 0.3) / 0.001) + 1) * 0.001
+                tq = t_obs[-1] + np.arange(1, int((t[-1] - t_obs[-1] + 0.3) / CAL_ICPT_STEP_S) + 1) * CAL_ICPT_STEP_S
                 bounce_between = bool(np.any((bounces > t_obs[-1]) & (bounces <= t[-1])))
                 preds = _predict_all(m, q, t_obs, p_obs, tq, methods)
                 for name, (pos, rad, cs) in preds.items():
-                    hit = _plane_crossing(tq, pos, p[-1], plane_n)
+                    hit = plane_crossing(tq, pos, p[-1], plane_n)
                     if hit is None:
                         trows.append((rec.ids[q], name, ttg, bounce_between, np.nan, np.nan, np.nan, False, np.nan))
                         continue
@@ -234,15 +237,19 @@ def evaluate_recordings(rec: Recordings, n_observed: int = 30, folds: int = 5, m
                     e_m = float(np.linalg.norm(ph - p[-1]))
                     e_s = float(abs(th - t[-1]))
                     possible = bool(t_obs[-1] + cs + t_move <= th)
-                    r90 = np.nan if rad is None else float(rad[min(jh, len(rad) - 1)])
+                    jr = min(jh, len(tq) - 1)
+                    # the intercept's own scale (fitted on the training folds' time-to-go queries)
+                    r90 = np.nan if rad is None else float(m.consts.intercept_radius(rad[jr], tq[jr] - t_obs[-1]))
                     trows.append((rec.ids[q], name, ttg, bounce_between, e_m, e_s, r90, possible, e_m <= r90 if rad is not None else np.nan))
     if progress is not None:
         progress(total, total)
     raw = pd.DataFrame(rows, columns=["query", "fold", "method", "horizon", "unit", "ahead_s", "error", "radius90", "inside90"])
     raw_ttg = pd.DataFrame(trows, columns=["query", "method", "ttg_s", "bounce", "error_m", "error_s", "radius90", "possible", "inside90"])
     consts = pd.DataFrame([(f, c.kd, c.prior_w, c.forget_s, c.blend, " ".join(f"{b:g}" for b in c.blend_b), c.n_bounces, -c.bounce[2, 2],
-                            c.bounce[0, 0], c.bounce[1, 1], " ".join(f"{q:.2f}" for q in c.scale_q)) for f, c in fold_consts],
-                          columns=["fold", "kd", "prior_w", "forget_s", "blend", "blend_by_tau", "bounces", "e_n", "bxx", "byy", "scale_q"])
+                            c.bounce[0, 0], c.bounce[1, 1], " ".join(f"{q:.2f}" for q in c.scale_q), " ".join(f"{q:.2f}" for q in c.icpt_q))
+                           for f, c in fold_consts],
+                          columns=["fold", "kd", "prior_w", "forget_s", "blend", "blend_by_tau", "bounces", "e_n", "bxx", "byy", "scale_q",
+                                   "intercept_q"])
     return TrajEvalResult(_horizon_table(raw), _ttg_table(raw_ttg), _ttg_table(raw_ttg, pooled=True), raw, raw_ttg, k, time.perf_counter() - t_start,
                           {mth: 1e3 * float(np.median(v)) if v else np.nan for mth, v in compute.items()}, consts)
 
@@ -289,31 +296,3 @@ def _bounce_times(t, p, contact):
     z = p[:, 2]
     i = np.flatnonzero((z[1:-1] <= z[:-2]) & (z[1:-1] < z[2:]) & (np.abs(z[1:-1] - contact) <= config.BOUNCE_DETECT_M)) + 1
     return t[i]
-
-
-def _catch_plane(t, p):
-    """(arrival time, unit normal) of the vertical plane through the last sample across the
-    ball's horizontal velocity there; (None, None) when it barely moves horizontally."""
-    if len(t) < 4:
-        return None, None
-    v = (p[-1] - p[-4]) / (t[-1] - t[-4])
-    vh = np.array([v[0], v[1], 0.0])
-    s = float(np.linalg.norm(vh))
-    if s < 0.5:
-        return None, None
-    return float(t[-1]), vh / s
-
-
-def _plane_crossing(tq, pos, point, normal):
-    """First crossing of the plane by the predicted path: (time, position, index) or None."""
-    ok = np.all(np.isfinite(pos), axis=1)
-    d = (pos - point) @ normal
-    d[~ok] = -np.inf
-    j = np.flatnonzero(d >= 0)
-    if len(j) == 0:
-        return None
-    j = int(j[0])
-    if j == 0:
-        return float(tq[0]), pos[0], 0
-    u = -d[j - 1] / (d[j] - d[j - 1])
-    return float(tq[j - 1] + u * (tq[j] - tq[j - 1])), pos[j - 1] + u * (pos[j] - pos[j - 1]), j

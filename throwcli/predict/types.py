@@ -71,6 +71,8 @@ class Prediction:
     radius: np.ndarray | None = None
     #: per predicted frame: "knn", "extrapolated" (past every matched reference) or "fallback"
     source: np.ndarray | None = None
+    #: radius (m) of the 90 % region about the intercept point (NaN: none calibrated)
+    intercept_radius: float = float("nan")
 
 
 @dataclass
