@@ -163,3 +163,26 @@ def test_pair_prediction_is_the_line_through_the_two_nearest():
     X = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0], [5.0, 5.0, 5.0]])
     assert np.allclose(pair_prediction(f, X, 5), [0.2, 0.0, 1.0])
     assert pair_prediction(f, X, 7) is None  # one neighbour within reach
+
+
+def test_the_cli_switch_reaches_the_pass(tmp_path):
+    # `throwcli detect --no-trajectory-check` is the detection without the last pass
+    from pathlib import Path
+
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from throwcli.cli.app import app
+    from throwcli.config import DetectParams
+    from throwcli.detect.flight import detect_flight
+
+    flight = Path(__file__).resolve().parents[1] / "flights" / "sample_clutter"
+    got = {}
+    for flag in ("--trajectory-check", "--no-trajectory-check"):
+        res = CliRunner().invoke(app, ["detect", str(flight), flag, "--out", str(tmp_path / flag)])
+        assert res.exit_code == 0, res.output
+        got[flag] = pd.read_csv(tmp_path / flag / "tracks.csv").status.tolist()
+    off = detect_flight(flight, DetectParams(threshold_mode="default", trajectory_check=False)).tracks.status.tolist()
+    on = detect_flight(flight, DetectParams(threshold_mode="default")).tracks.status.tolist()
+    assert on != off  # the pass changes this flight (it demotes frames off the curve)
+    assert got["--no-trajectory-check"] == off and got["--trajectory-check"] == on

@@ -52,6 +52,7 @@ def detect_cmd(
     seed: int = typer.Option(config.RANSAC_SEED, help="RANSAC seed."),
     sphere_bias: bool = typer.Option(True, "--sphere-bias/--no-sphere-bias", help="Correct the sphere-image centre bias."),
     track_gate: bool = typer.Option(True, "--track-gate/--no-track-gate", help="Search only where the track (or the cropping unit) says the ball is."),
+    trajectory_check: bool = typer.Option(DetectParams.trajectory_check, "--trajectory-check/--no-trajectory-check", help="Judge and redo frames against the flight's own trajectory (docs/circles.md)."),
     stereo_check: one_of(config.STEREO_CHECKS) = choice_option(_DEFAULTS.stereo_check, config.STEREO_CHECKS, help="Pairs the stereo geometry, the ball's size or the track disagree with: reject; prefer (search other candidates, else report anyway); off; auto: prefer with the background, reject without."),
     backend: one_of(config.BACKENDS) = choice_option(config.DEFAULT_BACKEND, config.BACKENDS, help="Where detection runs (auto: CUDA when there is a GPU, else CPU)."),
     plots: bool = typer.Option(False, "--plots", help="Write PNGs of the 3D track and of a few frames."),
@@ -91,6 +92,7 @@ def detect_cmd(
         seed=seed,
         sphere_bias=sphere_bias,
         track_gate=track_gate,
+        trajectory_check=trajectory_check,
         stereo_check=choice(stereo_check, config.STEREO_CHECKS, "--stereo-check"),
         backend=backend,
     )

@@ -36,6 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from throwcli import config
+from throwcli.detect.frame import STATUS_LOW_CONFIDENCE
 
 #: positions of the fit per side of the frame, frames
 _SIDE = 4
@@ -77,15 +78,7 @@ def predictions(f_ok: np.ndarray, X_ok: np.ndarray, g: int) -> list[np.ndarray]:
     list of (3,) arrays
         Empty when no fit reaches ``g`` (the frame is outside the trajectory or beside a gap).
     """
-    max_gap = config.TRAJ_MAX_GAP
-    lo = int(np.searchsorted(f_ok, g, side="left"))
-    hi = int(np.searchsorted(f_ok, g, side="right"))
-    before = np.arange(max(0, lo - _SIDE), lo)
-    after = np.arange(hi, min(f_ok.size, hi + _SIDE))
-    before = before[g - f_ok[before] <= max_gap * _SIDE] if before.size else before
-    after = after[f_ok[after] - g <= max_gap * _SIDE] if after.size else after
-    near_b = before.size and g - f_ok[before[-1]] <= max_gap
-    near_a = after.size and f_ok[after[0]] - g <= max_gap
+    before, after, near_b, near_a = _neighbours(f_ok, g)
     out = []
     if near_b and near_a and before.size + after.size >= 4:
         idx = np.concatenate([before, after])
@@ -100,21 +93,30 @@ def predictions(f_ok: np.ndarray, X_ok: np.ndarray, g: int) -> list[np.ndarray]:
     return out
 
 
-def _two_sided(f_ok: np.ndarray, g: int) -> bool:
-    """Whether :func:`predictions`' first fit at ``g`` has points on both sides."""
+def _neighbours(f_ok: np.ndarray, g: int):
+    """The fit's points before and after frame ``g`` (indices into ``f_ok``, at most
+    ``_SIDE`` each, within ``TRAJ_MAX_GAP * _SIDE`` frames) and whether each side's nearest
+    lies within :data:`~throwcli.config.TRAJ_MAX_GAP` frames."""
+    max_gap = config.TRAJ_MAX_GAP
     lo = int(np.searchsorted(f_ok, g, side="left"))
     hi = int(np.searchsorted(f_ok, g, side="right"))
-    if lo == 0 or hi >= f_ok.size:
-        return False
-    near_b = g - f_ok[lo - 1] <= config.TRAJ_MAX_GAP
-    near_a = f_ok[hi] - g <= config.TRAJ_MAX_GAP
-    n_b = int(np.sum((f_ok[max(0, lo - _SIDE):lo] >= g - config.TRAJ_MAX_GAP * _SIDE)))
-    n_a = int(np.sum((f_ok[hi:hi + _SIDE] <= g + config.TRAJ_MAX_GAP * _SIDE)))
-    return bool(near_b and near_a and n_b + n_a >= 4)
+    before = np.arange(max(0, lo - _SIDE), lo)
+    after = np.arange(hi, min(f_ok.size, hi + _SIDE))
+    before = before[g - f_ok[before] <= max_gap * _SIDE]
+    after = after[f_ok[after] - g <= max_gap * _SIDE]
+    near_b = bool(before.size) and g - f_ok[before[-1]] <= max_gap
+    near_a = bool(after.size) and f_ok[after[0]] - g <= max_gap
+    return before, after, near_b, near_a
+
+
+def _two_sided(f_ok: np.ndarray, g: int) -> bool:
+    """Whether :func:`predictions`' first fit at ``g`` has points on both sides."""
+    before, after, near_b, near_a = _neighbours(f_ok, g)
+    return bool(near_b and near_a and before.size + after.size >= 4)
 
 
 def _demote(r, why: str) -> None:
-    r.status = "low_confidence"
+    r.status = STATUS_LOW_CONFIDENCE
     r.message = why
 
 

@@ -61,8 +61,10 @@ def _reflect101(r, n):
     return r
 
 
-@njit(cache=True, nogil=True)
-def _sobel_px(u, c, d, jl, j, jr, gx, gy, mag):
+@njit(cache=True, nogil=True, inline="always")
+def _sobel_xy(u, c, d, jl, j, jr):
+    """Sobel Gx, Gy of column ``j`` from rows ``u, c, d`` with neighbour columns ``jl, jr``
+    (thesis 3.5.2, eqs. 3.5.2-3.5.3), int32."""
     x = (
         (np.int32(u[jr]) - np.int32(u[jl]))
         + 2 * (np.int32(c[jr]) - np.int32(c[jl]))
@@ -72,6 +74,12 @@ def _sobel_px(u, c, d, jl, j, jr, gx, gy, mag):
         (np.int32(d[jl]) + 2 * np.int32(d[j]) + np.int32(d[jr]))
         - (np.int32(u[jl]) + 2 * np.int32(u[j]) + np.int32(u[jr]))
     )
+    return x, y
+
+
+@njit(cache=True, nogil=True)
+def _sobel_px(u, c, d, jl, j, jr, gx, gy, mag):
+    x, y = _sobel_xy(u, c, d, jl, j, jr)
     gx[j] = x
     gy[j] = y
     mag[j + 1] = x * x + y * y
@@ -89,15 +97,7 @@ def sobel_row(u, c, d, gx, gy, mag):
     _sobel_px(u, c, d, 0, 0, 1, gx, gy, mag)
     top = np.int32(0)
     for j in range(1, w - 1):
-        x = (
-            (np.int32(u[j + 1]) - np.int32(u[j - 1]))
-            + 2 * (np.int32(c[j + 1]) - np.int32(c[j - 1]))
-            + (np.int32(d[j + 1]) - np.int32(d[j - 1]))
-        )
-        y = (
-            (np.int32(d[j - 1]) + 2 * np.int32(d[j]) + np.int32(d[j + 1]))
-            - (np.int32(u[j - 1]) + 2 * np.int32(u[j]) + np.int32(u[j + 1]))
-        )
+        x, y = _sobel_xy(u, c, d, j - 1, j, j + 1)
         gx[j] = x
         gy[j] = y
         mm = np.int32(x * x + y * y)
@@ -121,15 +121,7 @@ def _sector(xs, ys):
 @njit(cache=True, nogil=True)
 def _sector_px(u, c, d, jl, j, jr, sector, mag):
     """One border pixel of :func:`sobel_sector_row` (thesis 3.5.2, replicated columns)."""
-    x = (
-        (np.int32(u[jr]) - np.int32(u[jl]))
-        + 2 * (np.int32(c[jr]) - np.int32(c[jl]))
-        + (np.int32(d[jr]) - np.int32(d[jl]))
-    )
-    y = (
-        (np.int32(d[jl]) + 2 * np.int32(d[j]) + np.int32(d[jr]))
-        - (np.int32(u[jl]) + 2 * np.int32(u[j]) + np.int32(u[jr]))
-    )
+    x, y = _sobel_xy(u, c, d, jl, j, jr)
     mag[j + 1] = x * x + y * y
     sector[j] = _sector(x, y)
 
@@ -145,15 +137,7 @@ def sobel_sector_row(u, c, d, sector, mag):
     _sector_px(u, c, d, 0, 0, 1, sector, mag)
     top = np.int32(0)
     for j in range(1, w - 1):
-        x = (
-            (np.int32(u[j + 1]) - np.int32(u[j - 1]))
-            + 2 * (np.int32(c[j + 1]) - np.int32(c[j - 1]))
-            + (np.int32(d[j + 1]) - np.int32(d[j - 1]))
-        )
-        y = (
-            (np.int32(d[j - 1]) + 2 * np.int32(d[j]) + np.int32(d[j + 1]))
-            - (np.int32(u[j - 1]) + 2 * np.int32(u[j]) + np.int32(u[j + 1]))
-        )
+        x, y = _sobel_xy(u, c, d, j - 1, j, j + 1)
         mm = np.int32(x * x + y * y)
         mag[j + 1] = mm
         top = max(top, mm)

@@ -170,15 +170,12 @@ def clipped_band(c, r, size):
     return lo, hi
 
 
-@njit(cache=True)
-def count_hits_pythagoras(cx, cy, r, mask, stamp):
-    """:func:`count_circle_hits` for the Pythagoras drawing (thesis 3.6.3.2, eq. 3.6.6)."""
-    hgt = mask.shape[0]
-    wid = mask.shape[1]
+@njit(cache=True, inline="always")
+def row_arc_hits(cx, cy, r2, a, b, step, wid, mask, stamp):
+    """Hits of the side arcs' lines ``a, a + step, .. <= b`` (thesis 3.6.3.2, 3.7.4: the
+    loop of :func:`count_hits_pythagoras`; ``step`` > 1: every step-th line)."""
     n = 0
-    r2 = r * r
-    lo, hi = clipped_band(cy, r, hgt)
-    for y in range(lo, hi + 1):
+    for y in range(a, b + 1, step):
         d = y - cy
         t = r2 - d * d
         if t < 0.0:
@@ -188,8 +185,14 @@ def count_hits_pythagoras(cx, cy, r, mask, stamp):
             n += 1
         if okm and m >= 0 and m < wid and mask[y, m] == stamp:
             n += 1
-    lo, hi = clipped_band(cx, r, wid)
-    for x in range(lo, hi + 1):
+    return n
+
+
+@njit(cache=True, inline="always")
+def col_arc_hits(cx, cy, r2, a, b, step, hgt, mask, stamp):
+    """Hits of the top and bottom arcs' columns ``a, a + step, .. <= b`` (thesis 3.6.3.2)."""
+    n = 0
+    for x in range(a, b + 1, step):
         d = x - cx
         t = r2 - d * d
         if t < 0.0:
@@ -200,6 +203,18 @@ def count_hits_pythagoras(cx, cy, r, mask, stamp):
         if okm and m >= 0 and m < hgt and mask[m, x] == stamp:
             n += 1
     return n
+
+
+@njit(cache=True)
+def count_hits_pythagoras(cx, cy, r, mask, stamp):
+    """:func:`count_circle_hits` for the Pythagoras drawing (thesis 3.6.3.2, eq. 3.6.6)."""
+    hgt = mask.shape[0]
+    wid = mask.shape[1]
+    r2 = r * r
+    lo, hi = clipped_band(cy, r, hgt)
+    n = row_arc_hits(cx, cy, r2, lo, hi, 1, wid, mask, stamp)
+    lo, hi = clipped_band(cx, r, wid)
+    return n + col_arc_hits(cx, cy, r2, lo, hi, 1, hgt, mask, stamp)
 
 
 @njit(cache=True)

@@ -39,11 +39,12 @@ from throwcli import config
 from throwcli.errors import ParameterError
 from throwcli.stages.circle_draw import (
     DRAW_TRIG,
-    arc_pair,
     clipped_band,
+    col_arc_hits,
     count_hits_pythagoras,
     count_hits_trig,
     draw_code,
+    row_arc_hits,
 )
 from throwcli.stages.fit import refine_circle
 from throwcli.stages.jit import twin
@@ -122,41 +123,6 @@ def paint_edges(points, n, mask, stamp, k):
                 mask[y, x] = stamp
 
 
-@njit(cache=True, inline="always")
-def _row_hits(cx, cy, r2, a, b, step, wid, mask, stamp):
-    """Hits of the side arcs' lines ``a, a + step, .. <= b`` (thesis 3.6.3.2, 3.7.4: the
-    loop of :func:`~throwcli.stages.circle_draw.count_hits_pythagoras`)."""
-    n = 0
-    for y in range(a, b + 1, step):
-        d = y - cy
-        t = r2 - d * d
-        if t < 0.0:
-            continue
-        p, okp, m, okm = arc_pair(cx, math.sqrt(t), abs(d), False)
-        if okp and p >= 0 and p < wid and mask[y, p] == stamp:
-            n += 1
-        if okm and m >= 0 and m < wid and mask[y, m] == stamp:
-            n += 1
-    return n
-
-
-@njit(cache=True, inline="always")
-def _col_hits(cx, cy, r2, a, b, step, hgt, mask, stamp):
-    """Hits of the top and bottom arcs' columns ``a, a + step, .. <= b`` (thesis 3.6.3.2)."""
-    n = 0
-    for x in range(a, b + 1, step):
-        d = x - cx
-        t = r2 - d * d
-        if t < 0.0:
-            continue
-        p, okp, m, okm = arc_pair(cy, math.sqrt(t), abs(d), True)
-        if okp and p >= 0 and p < hgt and mask[p, x] == stamp:
-            n += 1
-        if okm and m >= 0 and m < hgt and mask[m, x] == stamp:
-            n += 1
-    return n
-
-
 @njit(cache=True)
 def count_hits_bounded(cx, cy, r, mask, stamp, best):
     """:func:`~throwcli.stages.circle_draw.count_hits_pythagoras` (thesis 3.7.4), or
@@ -181,8 +147,8 @@ def count_hits_bounded(cx, cy, r, mask, stamp, best):
     for ph in range(PRUNE_PHASES):
         a1 = lo1 + ph
         a2 = lo2 + ph
-        n += _row_hits(cx, cy, r2, a1, hi1, PRUNE_PHASES, wid, mask, stamp)
-        n += _col_hits(cx, cy, r2, a2, hi2, PRUNE_PHASES, hgt, mask, stamp)
+        n += row_arc_hits(cx, cy, r2, a1, hi1, PRUNE_PHASES, wid, mask, stamp)
+        n += col_arc_hits(cx, cy, r2, a2, hi2, PRUNE_PHASES, hgt, mask, stamp)
         if hi1 >= a1:
             left -= 2 * ((hi1 - a1) // PRUNE_PHASES + 1)
         if hi2 >= a2:
